@@ -1,0 +1,27 @@
+"""armadapt: a robot arm's taught motions (joint-space ProMPs) that adapt online to a person.
+
+The public names are re-exported here; see DESIGN.md for the contract.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .basis import RBFBasis
+from .clearance import Clearance, TrajectoryClearance
+from .demos import Demo, load_demos
+from .errors import ArmadaptError
+from .promp import ProMP
+from .robot import Robot
+
+__all__ = [
+    "ArmadaptError",
+    "Clearance",
+    "Demo",
+    "ProMP",
+    "RBFBasis",
+    "Robot",
+    "TrajectoryClearance",
+    "__version__",
+    "load_demos",
+]

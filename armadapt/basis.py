@@ -1,0 +1,124 @@
+"""Normalised Gaussian radial basis functions over the phase ``z`` in [0, 1].
+
+For centres ``c_i`` (i = 1..N) and width ``h`` (a variance in phase units squared)::
+
+    b_i(z)   = exp(-(z - c_i)^2 / (2 h))
+    phi_i(z) = b_i(z) / sum_j b_j(z)
+
+The normalised functions sum to one at every phase, so a weight vector is a smooth
+interpolation of its entries and ``|phi(z)^T dw| <= max_i |dw_i|`` for any change ``dw``.
+Analytic first and second derivatives with respect to ``z`` are provided.
+
+The defaults follow movement_primitives (centres evenly spaced on [0, 1] and
+``h = -1 / (8 N^2 ln 0.7)``), so both libraries can be compared on the same basis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .errors import InputError
+
+
+def default_width(n_basis: int, overlap: float = 0.7) -> float:
+    """Width ``h = -1 / (8 N^2 ln(overlap))`` (movement_primitives' convention)."""
+    return -1.0 / (8.0 * n_basis**2 * np.log(overlap))
+
+
+@dataclass(frozen=True)
+class RBFBasis:
+    """N normalised Gaussian RBFs on the phase; see the module docstring for the maths."""
+
+    centers: np.ndarray
+    width: float
+
+    @classmethod
+    def uniform(cls, n_basis: int, width: float | None = None) -> RBFBasis:
+        """Centres evenly spaced on [0, 1]; width from :func:`default_width` unless given."""
+        if int(n_basis) != n_basis or n_basis < 2:
+            raise InputError(f"n_basis must be an integer >= 2, got {n_basis!r}")
+        n_basis = int(n_basis)
+        h = default_width(n_basis) if width is None else float(width)
+        if not np.isfinite(h) or h <= 0:
+            raise InputError(f"basis width must be a positive number, got {width!r}")
+        centers = np.linspace(0.0, 1.0, n_basis)
+        centers.setflags(write=False)
+        return cls(centers, h)
+
+    @property
+    def n_basis(self) -> int:
+        return len(self.centers)
+
+    def __call__(self, z, derivative: int = 0) -> np.ndarray:
+        """Basis values (or their ``derivative``-th phase derivative) at phases ``z``.
+
+        Returns an array of shape ``(len(z), N)``; a scalar ``z`` gives shape ``(N,)``.
+        """
+        if derivative not in (0, 1, 2):
+            raise InputError(f"basis derivative must be 0, 1 or 2, got {derivative!r}")
+        z_arr = np.asarray(z, dtype=float)
+        scalar = z_arr.ndim == 0
+        z1 = np.ascontiguousarray(z_arr.reshape(-1))
+        out = np.empty((len(z1), len(self.centers)))
+        _rbf_kernel(z1, self.centers, float(self.width), int(derivative), out)
+        return out[0] if scalar else out
+
+    def reference(self, z, derivative: int = 0) -> np.ndarray:
+        """The same values computed with plain numpy (the test reference of the kernel)."""
+        z2 = np.atleast_1d(np.asarray(z, dtype=float))[:, None]
+        d = z2 - self.centers[None, :]
+        h = self.width
+        b = np.exp(-0.5 * d * d / h)
+        s = b.sum(axis=1, keepdims=True)
+        if derivative == 0:
+            return b / s
+        b1 = -d / h * b
+        s1 = b1.sum(axis=1, keepdims=True)
+        if derivative == 1:
+            return b1 / s - b * s1 / (s * s)
+        b2 = (d * d / (h * h) - 1.0 / h) * b
+        s2 = b2.sum(axis=1, keepdims=True)
+        return b2 / s - (2.0 * b1 * s1 + b * s2) / (s * s) + 2.0 * b * s1 * s1 / (s * s * s)
+
+
+@numba.njit(cache=True)
+def _rbf_kernel(z, centers, h, derivative, out):  # pragma: no cover - compiled
+    """Normalised RBFs and their phase derivatives (quotient rule), row by row."""
+    n = centers.shape[0]
+    b = np.empty(n)
+    b1 = np.empty(n)
+    b2 = np.empty(n)
+    for t in range(z.shape[0]):
+        s = s1 = s2 = 0.0
+        for i in range(n):
+            d = z[t] - centers[i]
+            bi = np.exp(-0.5 * d * d / h)
+            b[i] = bi
+            s += bi
+            if derivative >= 1:
+                b1[i] = -d / h * bi
+                s1 += b1[i]
+            if derivative == 2:
+                b2[i] = (d * d / (h * h) - 1.0 / h) * bi
+                s2 += b2[i]
+        for i in range(n):
+            if derivative == 0:
+                out[t, i] = b[i] / s
+            elif derivative == 1:
+                out[t, i] = b1[i] / s - b[i] * s1 / (s * s)
+            else:
+                out[t, i] = (b2[i] / s - (2.0 * b1[i] * s1 + b[i] * s2) / (s * s)
+                             + 2.0 * b[i] * s1 * s1 / (s * s * s))
+
+
+@numba.njit(cache=True)
+def row_outer(phi, out):  # pragma: no cover - compiled
+    """``out[t, n * N + m] = phi[t, n] * phi[t, m]`` (row-wise outer products)."""
+    n = phi.shape[1]
+    for t in range(phi.shape[0]):
+        for i in range(n):
+            for j in range(n):
+                out[t, i * n + j] = phi[t, i] * phi[t, j]

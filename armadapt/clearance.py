@@ -1,0 +1,349 @@
+"""Signed distances between the robot's bodies and spheres, and their Jacobians.
+
+For a body (a link; its distance is the minimum over its parts) and a sphere with
+centre ``p`` and radius ``r_s``, the signed distance ``d`` is positive when apart and
+negative in penetration. Its derivative with respect to the joints is::
+
+    dd/dq = -n^T J_p(x)
+
+with ``n`` the unit normal from the body toward the sphere and ``J_p(x)`` the (3, nq)
+world-frame translational Jacobian of the witness point ``x`` on the body.
+
+Two engines:
+
+- capsules (:class:`CapsuleClearance`): a capsule is a segment ``[a, b]`` swept by a
+  ball of radius ``r_c``, so in closed form ``d = |p - c| - r_c - r_s`` with ``c`` the
+  point of the segment closest to ``p`` and ``n = (p - c) / |p - c|``; exact also in
+  penetration. A compiled numba kernel evaluates a whole trajectory (configurations x
+  bodies x spheres) in one call, tested against Coal to 1e-9.
+- meshes (:class:`MeshClearance`): Coal's ``distance`` on the URDF's collision
+  geometry (BVH meshes, boxes, ...), Pinocchio for kinematics and Jacobians. Exact
+  while apart; inside a non-convex mesh Coal reports about 0.
+
+Both skip pairs whose bounding spheres are farther apart than ``activation``: such a
+pair reports the bounding-sphere lower bound (>= activation), no Jacobian, and
+``active = False``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numba
+import numpy as np
+import pinocchio as pin
+
+from . import geometry
+from .errors import InputError
+
+
+@dataclass(frozen=True, eq=False)
+class Clearance:
+    """Distances of every body to every sphere at one configuration.
+
+    ``distance`` (n_bodies, n_spheres) in m; ``jacobian`` (n_bodies, n_spheres, nq) of
+    d distance / d q in m/rad (None unless requested); ``active`` marks the pairs that
+    were evaluated exactly (the rest are lower bounds beyond the activation distance).
+    """
+
+    distance: np.ndarray
+    jacobian: np.ndarray | None = None
+    active: np.ndarray | None = None
+
+    @property
+    def min(self) -> float:
+        """Smallest distance over all bodies and spheres (inf without spheres)."""
+        return float(self.distance.min()) if self.distance.size else float("inf")
+
+
+@dataclass(frozen=True, eq=False)
+class TrajectoryClearance:
+    """Distances along a trajectory: ``distance`` (K, n_bodies, n_spheres), ``jacobian``
+    (K, n_bodies, n_spheres, nq) or None, ``active`` (K, n_bodies, n_spheres)."""
+
+    distance: np.ndarray
+    jacobian: np.ndarray | None
+    active: np.ndarray
+
+    @property
+    def min(self) -> float:
+        return float(self.distance.min()) if self.distance.size else float("inf")
+
+    def per_configuration(self) -> np.ndarray:
+        """Smallest distance at each configuration, shape (K,)."""
+        if self.distance.size == 0:
+            return np.full(len(self.distance), np.inf)
+        return self.distance.reshape(len(self.distance), -1).min(axis=1)
+
+    def __getitem__(self, k: int) -> Clearance:
+        jac = None if self.jacobian is None else self.jacobian[k]
+        return Clearance(self.distance[k], jac, self.active[k])
+
+
+def as_spheres(centers, radii, n_conf: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate sphere centres and radii.
+
+    ``centers``: (S, 3), or (K, S, 3) per configuration when ``n_conf`` is given.
+    ``radii``: scalar, (S,) or (K, S). Returns contiguous float arrays shaped
+    (K, S, 3) and (K, S) (K = 1 for a single configuration).
+    """
+    c = np.asarray(centers, dtype=float)
+    if c.ndim == 1 and c.shape == (3,):
+        c = c[None, :]
+    k = 1 if n_conf is None else n_conf
+    if c.ndim == 2:
+        if c.shape[1] != 3:
+            raise InputError(f"sphere centres must have shape (S, 3), got {c.shape}")
+        c = np.broadcast_to(c, (k, *c.shape))
+    if c.ndim != 3 or c.shape[0] != k or c.shape[2] != 3:
+        raise InputError(f"sphere centres must have shape (S, 3) or ({k}, S, 3), got {np.shape(centers)}")
+    r = np.asarray(radii, dtype=float)
+    try:
+        r = np.broadcast_to(r if r.ndim != 1 else r[None, :], c.shape[:2])
+    except ValueError:
+        raise InputError(f"sphere radii of shape {np.shape(radii)} do not match {c.shape[1]} spheres") from None
+    if not np.all(np.isfinite(c)):
+        raise InputError("sphere centres contain NaN or inf")
+    if not np.all(np.isfinite(r)) or np.any(r < 0):
+        raise InputError("sphere radii must be finite and >= 0")
+    return np.ascontiguousarray(c), np.ascontiguousarray(r)
+
+
+# ---------------------------------------------------------------------- capsules
+class CapsuleClearance:
+    """Closed-form capsule-sphere clearance over a :class:`~armadapt.kinematics.JointChain`."""
+
+    def __init__(self, chain, capsules, body_names):
+        self.chain = chain
+        self.body_names = tuple(body_names)
+        index = {name: i for i, name in enumerate(self.body_names)}
+        order = sorted(range(len(capsules)), key=lambda i: index[capsules[i].body])
+        caps = [capsules[i] for i in order]
+        self.capsules = tuple(caps)
+        self.prim_a = np.array([c.a for c in caps], dtype=float).reshape(-1, 3)
+        self.prim_b = np.array([c.b for c in caps], dtype=float).reshape(-1, 3)
+        self.prim_r = np.array([c.radius for c in caps], dtype=float)
+        counts = np.bincount([index[c.body] for c in caps], minlength=len(self.body_names))
+        self.body_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.body_joint = np.zeros(len(self.body_names), dtype=np.int64)
+        self.body_centre = np.zeros((len(self.body_names), 3))
+        self.body_radius = np.zeros(len(self.body_names))
+        for b in range(len(self.body_names)):
+            mine = caps[self.body_start[b]:self.body_start[b + 1]]
+            joints = {c.joint for c in mine}
+            if len(joints) != 1:
+                raise InputError(f"body {self.body_names[b]!r} has capsules on joints {sorted(joints)}")
+            self.body_joint[b] = joints.pop()
+            ends = np.array([p for c in mine for p in (c.a, c.b)])
+            centre = 0.5 * (ends.min(axis=0) + ends.max(axis=0))
+            self.body_centre[b] = centre
+            self.body_radius[b] = max(np.linalg.norm(c.a - centre) + c.radius for c in mine)
+            self.body_radius[b] = max(self.body_radius[b], max(np.linalg.norm(c.b - centre) + c.radius for c in mine))
+
+    @property
+    def n_bodies(self) -> int:
+        return len(self.body_names)
+
+    def evaluate(self, q, centers, radii, jacobian: bool = False, activation: float = np.inf):
+        """Clearance of configurations ``q`` (K, nq) against spheres (see :func:`as_spheres`)."""
+        q2 = np.ascontiguousarray(np.atleast_2d(np.asarray(q, dtype=float)))
+        c, r = as_spheres(centers, radii, len(q2))
+        rots, origins = self.chain.forward(q2)
+        n_conf, n_sph = c.shape[:2]
+        dist = np.empty((n_conf, self.n_bodies, n_sph))
+        active = np.empty((n_conf, self.n_bodies, n_sph), dtype=np.bool_)
+        jac = np.zeros((n_conf, self.n_bodies, n_sph, self.chain.nq)) if jacobian else np.zeros((1, 1, 1, 1))
+        ch = self.chain
+        capsule_sphere_batch(
+            rots, origins, self.prim_a, self.prim_b, self.prim_r, self.body_start, self.body_joint,
+            self.body_centre, self.body_radius, c, r, float(activation), jacobian,
+            ch.parent, ch.axis, ch.kind, ch.q_index, dist, active, jac,
+        )
+        return TrajectoryClearance(dist, jac if jacobian else None, active)
+
+    def world_segments(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """World endpoints (P, 3), (P, 3) of every capsule at configuration ``q``."""
+        rots, origins = self.chain.forward(q)
+        joints = np.array([c.joint for c in self.capsules], dtype=np.int64)
+        rot, org = rots[0, joints], origins[0, joints]
+        a = np.einsum("pij,pj->pi", rot, self.prim_a) + org
+        b = np.einsum("pij,pj->pi", rot, self.prim_b) + org
+        return a, b
+
+
+@numba.njit(cache=True, fastmath=False)
+def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
+                         centers, radii, activation, want_jac, parent, axis, kind, q_index,
+                         dist, active, jac):  # pragma: no cover - compiled
+    """Fill ``dist``/``active``/``jac`` (K, B, S[, nq]); see :class:`CapsuleClearance`."""
+    n_conf = centers.shape[0]
+    n_sph = centers.shape[1]
+    n_body = body_joint.shape[0]
+    n_prim = prim_r.shape[0]
+    wa = np.empty((n_prim, 3))
+    wb = np.empty((n_prim, 3))
+    for k in range(n_conf):
+        for b in range(n_body):
+            j = body_joint[b]
+            rot = rots[k, j]
+            org = origins[k, j]
+            for p in range(body_start[b], body_start[b + 1]):
+                for r in range(3):
+                    wa[p, r] = org[r] + rot[r, 0] * prim_a[p, 0] + rot[r, 1] * prim_a[p, 1] + rot[r, 2] * prim_a[p, 2]
+                    wb[p, r] = org[r] + rot[r, 0] * prim_b[p, 0] + rot[r, 1] * prim_b[p, 1] + rot[r, 2] * prim_b[p, 2]
+            bc0 = org[0] + rot[0, 0] * body_centre[b, 0] + rot[0, 1] * body_centre[b, 1] + rot[0, 2] * body_centre[b, 2]
+            bc1 = org[1] + rot[1, 0] * body_centre[b, 0] + rot[1, 1] * body_centre[b, 1] + rot[1, 2] * body_centre[b, 2]
+            bc2 = org[2] + rot[2, 0] * body_centre[b, 0] + rot[2, 1] * body_centre[b, 1] + rot[2, 2] * body_centre[b, 2]
+            for s in range(n_sph):
+                px, py, pz = centers[k, s, 0], centers[k, s, 1], centers[k, s, 2]
+                lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_radius[b] - radii[k, s]
+                if lower > activation:
+                    dist[k, b, s] = lower
+                    active[k, b, s] = False
+                    continue
+                best = np.inf
+                cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
+                for p in range(body_start[b], body_start[b + 1]):
+                    abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
+                    denom = abx * abx + aby * aby + abz * abz
+                    t = 0.0
+                    if denom > 1e-24:
+                        t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
+                        t = min(max(t, 0.0), 1.0)
+                    qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
+                    dx, dy, dz = px - qx, py - qy, pz - qz
+                    norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    d = norm - prim_r[p] - radii[k, s]
+                    if d < best:
+                        best = d
+                        cx, cy, cz = qx, qy, qz
+                        if norm > 1e-12:
+                            nx, ny, nz = dx / norm, dy / norm, dz / norm
+                        else:  # centre on the segment: any normal orthogonal to it
+                            nx, ny, nz = _orthogonal(abx, aby, abz)
+                dist[k, b, s] = best
+                active[k, b, s] = True
+                if want_jac:
+                    i = j
+                    while i > 0:
+                        ax = rots[k, i, 0, 0] * axis[i, 0] + rots[k, i, 0, 1] * axis[i, 1] + rots[k, i, 0, 2] * axis[i, 2]
+                        ay = rots[k, i, 1, 0] * axis[i, 0] + rots[k, i, 1, 1] * axis[i, 1] + rots[k, i, 1, 2] * axis[i, 2]
+                        az = rots[k, i, 2, 0] * axis[i, 0] + rots[k, i, 2, 1] * axis[i, 1] + rots[k, i, 2, 2] * axis[i, 2]
+                        if kind[i] == 0:
+                            rx, ry, rz = cx - origins[k, i, 0], cy - origins[k, i, 1], cz - origins[k, i, 2]
+                            vx, vy, vz = ay * rz - az * ry, az * rx - ax * rz, ax * ry - ay * rx
+                        else:
+                            vx, vy, vz = ax, ay, az
+                        jac[k, b, s, q_index[i]] = -(nx * vx + ny * vy + nz * vz)
+                        i = parent[i]
+
+
+@numba.njit(cache=True)
+def _orthogonal(x, y, z):  # pragma: no cover - compiled
+    norm = np.sqrt(x * x + y * y + z * z)
+    if norm < 1e-12:
+        return 1.0, 0.0, 0.0
+    x, y, z = x / norm, y / norm, z / norm
+    if abs(x) < 0.9:
+        ox, oy, oz = 0.0, z, -y  # e_x x v
+    else:
+        ox, oy, oz = -z, 0.0, x  # e_y x v
+    n = np.sqrt(ox * ox + oy * oy + oz * oz)
+    return ox / n, oy / n, oz / n
+
+
+# ------------------------------------------------------------------------ meshes
+class MeshClearance:
+    """Coal distances on a Pinocchio collision GeometryModel, bodies = links."""
+
+    def __init__(self, model, geometry_model, body_names, body_geometries):
+        self.model = model
+        self.data = model.createData()
+        self.geometry_model = geometry_model
+        self.geometry_data = pin.GeometryData(geometry_model)
+        self.body_names = tuple(body_names)
+        self.body_geometries = tuple(tuple(ids) for ids in body_geometries)
+        self.request = coal.DistanceRequest()
+        self.request.enable_signed_distance = True
+        self.result = coal.DistanceResult()
+        self._sphere_cache: dict[float, coal.Sphere] = {}
+        centres, radii = [], []
+        for ids in self.body_geometries:
+            c, r = _geometry_bounds(geometry_model, ids)
+            centres.append(c)
+            radii.append(r)
+        self.body_joint = np.array([geometry_model.geometryObjects[ids[0]].parentJoint for ids in self.body_geometries],
+                                   dtype=np.int64)
+        self.body_centre = np.array(centres).reshape(-1, 3)
+        self.body_radius = np.array(radii)
+
+    @property
+    def n_bodies(self) -> int:
+        return len(self.body_names)
+
+    def _sphere(self, radius: float) -> coal.Sphere:
+        sphere = self._sphere_cache.get(radius)
+        if sphere is None:
+            sphere = self._sphere_cache[radius] = coal.Sphere(max(radius, 1e-9))
+        return sphere
+
+    def evaluate(self, q, centers, radii, jacobian: bool = False, activation: float = np.inf):
+        """Clearance of configurations ``q`` (K, nq) against spheres; Coal for each pair."""
+        q2 = np.atleast_2d(np.asarray(q, dtype=float))
+        c, r = as_spheres(centers, radii, len(q2))
+        n_conf, n_sph = c.shape[:2]
+        nq = self.model.nq
+        dist = np.empty((n_conf, self.n_bodies, n_sph))
+        active = np.zeros((n_conf, self.n_bodies, n_sph), dtype=bool)
+        jac = np.zeros((n_conf, self.n_bodies, n_sph, nq)) if jacobian else None
+        for k in range(n_conf):
+            self._place(q2[k], jacobian)
+            for b in range(self.n_bodies):
+                joint = int(self.body_joint[b])
+                omi = self.data.oMi[joint]
+                centre = omi.act(self.body_centre[b])
+                for s in range(n_sph):
+                    lower = float(np.linalg.norm(c[k, s] - centre)) - self.body_radius[b] - r[k, s]
+                    if lower > activation:
+                        dist[k, b, s] = lower
+                        continue
+                    d, witness, normal = self._body_sphere(b, c[k, s], r[k, s])
+                    dist[k, b, s] = d
+                    active[k, b, s] = True
+                    if jacobian:
+                        jac[k, b, s] = -normal @ self._point_jacobian(joint, witness)
+        return TrajectoryClearance(dist, jac, active)
+
+    def _place(self, q, jacobian: bool) -> None:
+        if jacobian:
+            pin.computeJointJacobians(self.model, self.data, q)
+        else:
+            pin.forwardKinematics(self.model, self.data, q)
+        pin.updateGeometryPlacements(self.model, self.data, self.geometry_model, self.geometry_data)
+
+    def _body_sphere(self, body: int, centre, radius):
+        tf_sphere = coal.Transform3s(np.eye(3), centre)
+        sphere = self._sphere(float(radius))
+        best = (np.inf, None, None)
+        for gid in self.body_geometries[body]:
+            obj = self.geometry_model.geometryObjects[gid]
+            placement = self.geometry_data.oMg[gid]
+            tf = coal.Transform3s(placement.rotation, placement.translation)
+            self.result.clear()
+            d = coal.distance(obj.geometry, tf, sphere, tf_sphere, self.request, self.result)
+            if d < best[0]:
+                best = (d, self.result.getNearestPoint1().copy(), self.result.normal.copy())
+        return best
+
+    def _point_jacobian(self, joint: int, point) -> np.ndarray:
+        j6 = pin.getJointJacobian(self.model, self.data, int(joint), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        offset = point - self.data.oMi[int(joint)].translation
+        return j6[:3] - pin.skew(offset) @ j6[3:]
+
+
+def _geometry_bounds(geometry_model, ids) -> tuple[np.ndarray, float]:
+    """A sphere (centre in the joint frame, radius) around a body's geometries."""
+    pts = geometry.body_vertices(geometry_model, ids)
+    centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    return centre, float(np.linalg.norm(pts - centre, axis=1).max()) + 1e-9

@@ -1,0 +1,555 @@
+"""Robot models: a Pinocchio model of the controlled joints with two collision models.
+
+``Robot.load(name)`` reads ``robots/<name>.toml`` (shipped with armadapt);
+``Robot.from_urdf(...)`` takes any arm. Joints that are not controlled (fingers, say)
+are locked with ``pin.buildReducedModel`` at a given value or their neutral value.
+URDF ``continuous`` joints become revolute joints with their URDF limits (else
++-2 pi), so that every controlled joint has one coordinate in radians.
+
+Collision models (see :mod:`armadapt.capsules` and :mod:`armadapt.clearance`):
+
+- ``"capsules"``: capsules from a primitives URDF where one is given (e.g.
+  ``panda_collision.urdf``), else fitted around each link's collision mesh; either
+  way checked to enclose every mesh vertex (radii are grown where they do not).
+- ``"mesh"``: the URDF's collision geometry as it is, through Coal.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tomllib
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from ._io import data_dir
+from .capsules import build_capsule_model
+from .clearance import CapsuleClearance, Clearance, MeshClearance, TrajectoryClearance
+from .errors import RobotError
+from .kinematics import JointChain
+
+COLLISION_MODELS = ("capsules", "mesh")
+DEFAULT_ACCELERATION = 10.0  # rad/s^2 when neither URDF nor TOML says (URDF has no field)
+
+
+# ------------------------------------------------------------------ packages
+def default_package_dirs() -> list[Path]:
+    """Folders that hold ROS-style packages: env paths, then installed example-robot-data."""
+    dirs: list[Path] = []
+    for var in ("ARMADAPT_PACKAGE_PATH", "ROS_PACKAGE_PATH"):
+        dirs += [Path(p) for p in os.environ.get(var, "").split(os.pathsep) if p]
+    for entry in sys.path:
+        share = Path(entry or ".") / "cmeel.prefix" / "share"
+        if (share / "example-robot-data").is_dir():
+            dirs.append(share)
+    dirs.append(Path("/opt/openrobots/share"))
+    unique = []
+    for d in dirs:
+        if d not in unique:
+            unique.append(d)
+    return unique
+
+
+def resolve_path(ref: str, package_dirs: Sequence[Path], base: Path | None = None) -> Path:
+    """A file path from ``package://pkg/rel``, an absolute path, or a path relative to ``base``."""
+    if ref.startswith("package://"):
+        rest = ref[len("package://"):]
+        for folder in package_dirs:
+            candidate = Path(folder) / rest
+            if candidate.exists():
+                return candidate
+        searched = ", ".join(str(d) for d in package_dirs) or "nothing"
+        raise RobotError(f"{ref}: not found in the package folders ({searched})")
+    path = Path(ref)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    return path
+
+
+# ---------------------------------------------------------------------- URDF
+def _read_urdf(path: Path) -> str:
+    """URDF text with ``continuous`` joints turned into limited revolute joints."""
+    try:
+        root = ET.parse(path).getroot()
+    except FileNotFoundError:
+        raise RobotError(f"{path}: URDF file not found") from None
+    except ET.ParseError as exc:
+        raise RobotError(f"{path}: not valid XML ({exc})") from None
+    except OSError as exc:
+        raise RobotError(f"{path}: cannot read URDF ({exc.strerror or exc})") from None
+    if root.tag != "robot":
+        raise RobotError(f"{path}: the root element is <{root.tag}>, a URDF has <robot>")
+    for joint in root.iter("joint"):
+        if joint.get("type") == "continuous":
+            joint.set("type", "revolute")
+            limit = joint.find("limit")
+            if limit is None:
+                limit = ET.SubElement(joint, "limit", effort="0", velocity="3.14")
+            limit.set("lower", limit.get("lower", str(-2 * math.pi)))
+            limit.set("upper", limit.get("upper", str(2 * math.pi)))
+    return ET.tostring(root, encoding="unicode")
+
+
+def _srdf_disabled_pairs(path: Path | None) -> set[frozenset[str]]:
+    if path is None:
+        return set()
+    try:
+        root = ET.parse(path).getroot()
+    except FileNotFoundError:
+        raise RobotError(f"{path}: SRDF file not found") from None
+    except ET.ParseError as exc:
+        raise RobotError(f"{path}: not valid XML ({exc})") from None
+    return {frozenset((e.get("link1"), e.get("link2"))) for e in root.iter("disable_collisions")}
+
+
+def _primitive_lists(model, geometry_model) -> dict[str, list]:
+    """Per link: (kind, placement 4x4 in the joint frame, params, joint) of its primitives."""
+    out: dict[str, list] = {}
+    if geometry_model is None:
+        return out
+    for obj in geometry_model.geometryObjects:
+        geom, pose = obj.geometry, obj.placement.homogeneous
+        if isinstance(geom, coal.Capsule):
+            item = ("capsule", pose, (geom.radius, 2 * geom.halfLength))
+        elif isinstance(geom, coal.Cylinder):
+            item = ("cylinder", pose, (geom.radius, 2 * geom.halfLength))
+        elif isinstance(geom, coal.Sphere):
+            item = ("sphere", pose, (geom.radius,))
+        elif isinstance(geom, coal.Box):
+            item = ("box", pose, tuple(2 * np.asarray(geom.halfSide)))
+        else:  # a mesh in the primitives file: the link's capsule is fitted instead
+            continue
+        out.setdefault(model.frames[obj.parentFrame].name, []).append((*item, int(obj.parentJoint)))
+    return out
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """What a robot TOML says (paths resolved)."""
+
+    name: str
+    urdf: Path
+    srdf: Path | None
+    joints: tuple[str, ...] | None
+    lock: dict
+    tool_frame: str | None
+    home: tuple[float, ...] | None
+    limits: dict
+    capsules: Path | None
+    package_dirs: tuple[Path, ...]
+
+
+def read_spec(path: Path) -> RobotSpec:
+    """Parse and check a robot TOML file."""
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RobotError(f"{path}: robot file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RobotError(f"{path}: not valid TOML ({exc})") from None
+    known = {"name", "description", "urdf", "srdf", "joints", "lock", "tool_frame", "home", "limits", "collision"}
+    unknown = sorted(set(doc) - known)
+    if unknown:
+        raise RobotError(f"{path}: unknown key {unknown[0]!r} (known: {sorted(known)})")
+    if "urdf" not in doc or not isinstance(doc["urdf"], str):
+        raise RobotError(f"{path}: 'urdf' (a path or package:// URI) is required")
+    dirs = tuple(default_package_dirs())
+    base = path.parent
+    urdf = resolve_path(doc["urdf"], dirs, base)
+    srdf = resolve_path(doc["srdf"], dirs, base) if doc.get("srdf") else None
+    collision = doc.get("collision", {})
+    if not isinstance(collision, dict):
+        raise RobotError(f"{path}: [collision] must be a table")
+    caps = collision.get("capsules", "fit")
+    capsules = None if caps == "fit" else resolve_path(caps, dirs, base)
+    joints = doc.get("joints")
+    if joints is not None and (not isinstance(joints, list) or not all(isinstance(j, str) for j in joints)):
+        raise RobotError(f"{path}: 'joints' must be a list of joint names")
+    lock = doc.get("lock", {})
+    if not isinstance(lock, dict) or not all(isinstance(v, int | float) for v in lock.values()):
+        raise RobotError(f"{path}: [lock] must map joint names to numbers")
+    home = doc.get("home")
+    if home is not None and (not isinstance(home, list) or not all(isinstance(v, int | float) for v in home)):
+        raise RobotError(f"{path}: 'home' must be a list of numbers")
+    limits = doc.get("limits", {})
+    if not isinstance(limits, dict):
+        raise RobotError(f"{path}: [limits] must be a table")
+    return RobotSpec(
+        str(doc.get("name", path.stem)), urdf, srdf, tuple(joints) if joints else None, dict(lock),
+        doc.get("tool_frame"), tuple(float(v) for v in home) if home else None, dict(limits), capsules, dirs,
+    )
+
+
+# --------------------------------------------------------------------- Robot
+class Robot:
+    """An arm: Pinocchio model of the controlled joints, limits and collision bodies.
+
+    Attributes: ``joint_names``, ``nq``, ``lower``/``upper`` (rad or m),
+    ``velocity_limit`` (rad/s), ``acceleration_limit`` (rad/s^2), ``home``,
+    ``body_names`` (links with collision geometry), ``model`` (reduced Pinocchio
+    model), ``collision`` ("capsules" or "mesh").
+    """
+
+    def __init__(self, *, name, model, full_model, locked, q_reference, mesh_geometry, capsules, body_names,
+                 mesh_bodies, limits, home, tool_frame, disabled_pairs, collision, urdf_xml, package_dirs,
+                 enclosure):
+        if collision not in COLLISION_MODELS:
+            raise RobotError(f"collision must be one of {COLLISION_MODELS}, got {collision!r}")
+        self.name = name
+        self.model = model
+        self.data = model.createData()
+        self._full_model, self._locked, self._q_reference = full_model, locked, q_reference
+        self._urdf_xml, self._package_dirs = urdf_xml, tuple(str(d) for d in package_dirs)
+        self.mesh_geometry = mesh_geometry
+        self.chain = JointChain.from_model(model)
+        self.joint_names = tuple(model.names[i] for i in range(1, model.njoints))
+        self.nq = model.nq
+        self.lower = np.array(limits["lower"], dtype=float)
+        self.upper = np.array(limits["upper"], dtype=float)
+        self.velocity_limit = np.array(limits["velocity"], dtype=float)
+        self.acceleration_limit = np.array(limits["acceleration"], dtype=float)
+        for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit):
+            arr.setflags(write=False)
+        self.home = np.array(home, dtype=float)
+        self.tool_frame = tool_frame
+        self.capsules = tuple(capsules)
+        self.capsule_clearance = CapsuleClearance(self.chain, self.capsules, body_names)
+        self.mesh_clearance = MeshClearance(model, mesh_geometry, [b for b, _ in mesh_bodies],
+                                            [ids for _, ids in mesh_bodies])
+        self.collision = collision
+        self._engine = self.capsule_clearance if collision == "capsules" else self.mesh_clearance
+        self.body_names = self._engine.body_names
+        self.enclosure = tuple(enclosure)
+        self.self_pairs = self._self_pairs(disabled_pairs)
+        self.displacement_bound = self._displacement_bound()
+
+    # ------------------------------------------------------------ construction
+    @classmethod
+    def load(cls, name: str, collision: str = "capsules") -> Robot:
+        """Load a shipped robot (``robots/<name>.toml``) or a robot TOML file path."""
+        path = Path(name)
+        if path.suffix != ".toml":
+            path = data_dir("robots") / f"{name}.toml"
+            if not path.exists():
+                shipped = sorted(p.stem for p in data_dir("robots").glob("*.toml"))
+                raise RobotError(f"unknown robot {name!r} (shipped robots: {', '.join(shipped)})")
+        spec = read_spec(path)
+        return cls.from_urdf(
+            spec.urdf, spec.srdf, spec.package_dirs, joints=spec.joints, lock=spec.lock, collision=collision,
+            capsules=spec.capsules, tool_frame=spec.tool_frame, home=spec.home, limits=spec.limits,
+            name=spec.name,
+        )
+
+    @classmethod
+    def from_urdf(
+        cls,
+        urdf,
+        srdf=None,
+        package_dirs=(),
+        joints: Sequence[str] | None = None,
+        lock: Mapping[str, float] | None = None,
+        collision: str = "capsules",
+        *,
+        capsules=None,
+        tool_frame: str | None = None,
+        home: Sequence[float] | None = None,
+        limits: Mapping | None = None,
+        name: str | None = None,
+    ) -> Robot:
+        """Any arm from its URDF; see the module docstring for what each option does.
+
+        ``capsules``: a URDF with primitive collision shapes to take capsules from
+        (default: fit capsules around the collision meshes). ``limits``: overrides,
+        each a list in joint order or a {joint: value} table, keys ``lower``,
+        ``upper``, ``velocity``, ``acceleration``.
+        """
+        if collision not in COLLISION_MODELS:
+            raise RobotError(f"collision must be one of {COLLISION_MODELS}, got {collision!r}")
+        dirs = [Path(d) for d in package_dirs] + default_package_dirs()
+        urdf_path = resolve_path(str(urdf), dirs)
+        xml = _read_urdf(urdf_path)
+        try:
+            full = pin.buildModelFromXML(xml)
+        except Exception as exc:  # pinocchio raises ValueError/RuntimeError for broken URDFs
+            raise RobotError(f"{urdf_path}: Pinocchio cannot build a model ({exc})") from None
+        controlled, locked_ids, q_ref = _choose_joints(full, joints, lock or {}, urdf_path)
+        str_dirs = [str(d) for d in dirs]
+        try:
+            mesh_full = pin.buildGeomFromUrdfString(full, xml, pin.GeometryType.COLLISION, package_dirs=str_dirs)
+            prim_full = None
+            if capsules is not None:
+                cap_path = resolve_path(str(capsules), dirs)
+                cap_xml = _read_urdf(cap_path)
+                prim_full = pin.buildGeomFromUrdfString(full, cap_xml, pin.GeometryType.COLLISION,
+                                                        package_dirs=str_dirs)
+        except RobotError:
+            raise
+        except Exception as exc:
+            raise RobotError(f"{urdf_path}: cannot load collision geometry ({exc})") from None
+        geoms = [mesh_full] + ([prim_full] if prim_full is not None else [])
+        model, reduced = pin.buildReducedModel(full, geoms, locked_ids, q_ref)
+        mesh_geom = reduced[0]
+        prim_geom = reduced[1] if prim_full is not None else None
+        mesh_bodies = _bodies(model, mesh_geom)
+        if not mesh_bodies:
+            raise RobotError(f"{urdf_path}: no link has collision geometry")
+        chain = JointChain.from_model(model)
+        prim_bodies = _bodies(model, prim_geom) if prim_geom is not None else []
+        caps, body_names, enclosure = build_capsule_model(model, chain, mesh_geom, mesh_bodies, prim_bodies,
+                                                          _primitive_lists(model, prim_geom))
+        disabled = _srdf_disabled_pairs(resolve_path(str(srdf), dirs) if srdf is not None else None)
+        lim = _limits(model, limits or {}, urdf_path)
+        home_q = _home(model, home, lim, urdf_path)
+        frame = tool_frame if tool_frame is not None else model.frames[model.nframes - 1].name
+        if not model.existFrame(frame):
+            raise RobotError(f"{urdf_path}: tool frame {frame!r} is not a frame of the model")
+        return cls(
+            name=name or urdf_path.stem, model=model, full_model=full, locked=locked_ids, q_reference=q_ref,
+            mesh_geometry=mesh_geom, capsules=caps, body_names=body_names, mesh_bodies=mesh_bodies, limits=lim,
+            home=home_q, tool_frame=frame, disabled_pairs=disabled, collision=collision, urdf_xml=xml,
+            package_dirs=dirs, enclosure=enclosure,
+        )
+
+    def with_collision(self, collision: str) -> Robot:
+        """The same robot with the other collision model selected (shares the models)."""
+        clone = object.__new__(Robot)
+        clone.__dict__.update(self.__dict__)
+        if collision not in COLLISION_MODELS:
+            raise RobotError(f"collision must be one of {COLLISION_MODELS}, got {collision!r}")
+        clone.collision = collision
+        clone._engine = self.capsule_clearance if collision == "capsules" else self.mesh_clearance
+        clone.body_names = clone._engine.body_names
+        clone.data = self.model.createData()
+        return clone
+
+    def visual_model(self):
+        """The reduced visual GeometryModel (loaded on first use: meshes are slow)."""
+        if getattr(self, "_visual", None) is None:
+            vis = pin.buildGeomFromUrdfString(self._full_model, self._urdf_xml, pin.GeometryType.VISUAL,
+                                              package_dirs=list(self._package_dirs))
+            _, reduced = pin.buildReducedModel(self._full_model, [vis], self._locked, self._q_reference)
+            self._visual = reduced[0]
+        return self._visual
+
+    # -------------------------------------------------------------- kinematics
+    def check_q(self, q, where: str = "q") -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.shape[-1:] != (self.nq,):
+            raise RobotError(f"{where} must have {self.nq} entries ({', '.join(self.joint_names)}), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise RobotError(f"{where} contains NaN or inf")
+        return q
+
+    def frame_placement(self, q, frame: str | None = None) -> np.ndarray:
+        """4x4 world placement of ``frame`` (default: the tool frame) at ``q``."""
+        q = self.check_q(q)
+        name = frame or self.tool_frame
+        if not self.model.existFrame(name):
+            raise RobotError(f"{name!r} is not a frame of robot {self.name}")
+        fid = self.model.getFrameId(name)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[fid].homogeneous.copy()
+
+    def tool_position(self, q) -> np.ndarray:
+        """World position (m) of the tool frame at ``q``; ``q`` (nq,) or (K, nq)."""
+        q = self.check_q(q)
+        if q.ndim == 1:
+            return self.frame_placement(q)[:3, 3]
+        return np.array([self.frame_placement(qk)[:3, 3] for qk in q])
+
+    def within_limits(self, q, tol: float = 1e-9) -> bool:
+        q = np.asarray(q, dtype=float)
+        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+
+    # --------------------------------------------------------------- clearance
+    def clearance(self, q, centers, radii, jacobian: bool = False) -> Clearance:
+        """Signed distances of every body to every sphere at ``q`` (see DESIGN.md)."""
+        q = self.check_q(q)
+        if q.ndim != 1:
+            raise RobotError(f"clearance takes one configuration of shape ({self.nq},); use clearance_batch")
+        return self._engine.evaluate(q[None, :], centers, radii, jacobian)[0]
+
+    def clearance_batch(self, q, centers, radii, jacobian: bool = False, activation: float = np.inf,
+                        ) -> TrajectoryClearance:
+        """Distances along a trajectory ``q`` (K, nq); spheres (S, 3) or (K, S, 3).
+
+        Pairs whose bounding spheres are farther than ``activation`` are skipped
+        cheaply (a lower bound >= activation is reported, ``active`` False).
+        """
+        q = np.atleast_2d(self.check_q(q))
+        return self._engine.evaluate(q, centers, radii, jacobian, activation)
+
+    def min_distance(self, q, centers, radii) -> np.ndarray:
+        """Smallest body-sphere distance at each configuration of ``q`` (K, nq) -> (K,)."""
+        return self.clearance_batch(q, centers, radii).per_configuration()
+
+    def _self_pairs(self, disabled) -> tuple[tuple[int, int], ...]:
+        names = self.capsule_clearance.body_names
+        joints = self.capsule_clearance.body_joint
+        parents = self.chain.parent
+        pairs = []
+        for i in range(len(names)):
+            for j in range(i + 1, len(names)):
+                ji, jj = joints[i], joints[j]
+                adjacent = ji == jj or parents[ji] == jj or parents[jj] == ji
+                if adjacent or frozenset((names[i], names[j])) in disabled:
+                    continue
+                pairs.append((i, j))
+        return tuple(pairs)
+
+    def self_clearance(self, q) -> tuple[float, tuple[str, str] | None]:
+        """Smallest capsule distance between body pairs the SRDF does not disable.
+
+        Returns (distance in m, (body, body)); (inf, None) without pairs.
+        """
+        q = self.check_q(q)
+        a, b = self.capsule_clearance.world_segments(q)
+        start = self.capsule_clearance.body_start
+        req, res = coal.DistanceRequest(), coal.DistanceResult()
+        req.enable_signed_distance = True
+        best, pair = np.inf, None
+        shapes = [_capsule_shape(a[p], b[p], cap.radius) for p, cap in enumerate(self.capsule_clearance.capsules)]
+        for i, j in self.self_pairs:
+            for p in range(start[i], start[i + 1]):
+                for r in range(start[j], start[j + 1]):
+                    res.clear()
+                    d = coal.distance(shapes[p][0], shapes[p][1], shapes[r][0], shapes[r][1], req, res)
+                    if d < best:
+                        best, pair = d, (self.capsule_clearance.body_names[i], self.capsule_clearance.body_names[j])
+        return float(best), pair
+
+    def _displacement_bound(self) -> np.ndarray:
+        """(n_bodies, nq) lever arms ``rho``: any point of body b moves at most
+        ``sum_i rho[b, i] |dq_i|`` when the joints move by ``dq`` (m per rad or m/m).
+
+        For a revolute joint i supporting b, ``rho`` bounds the distance from joint i's
+        origin to any point of the body (sum of the fixed offsets along the chain plus
+        the body's extent); for prismatic joints it is 1.
+        """
+        engine = self._engine
+        ch = self.chain
+        caps = self.capsule_clearance
+        bound = np.zeros((engine.n_bodies, self.nq))
+        for b, name in enumerate(engine.body_names):
+            if engine is caps:
+                mine = caps.capsules[caps.body_start[b]:caps.body_start[b + 1]]
+                extent = max(max(np.linalg.norm(c.a), np.linalg.norm(c.b)) + c.radius for c in mine)
+            else:
+                extent = float(np.linalg.norm(engine.body_centre[b])) + engine.body_radius[b]
+            joint = int(engine.body_joint[b])
+            reach, i = extent, joint
+            while i > 0:
+                col = ch.q_index[i]
+                bound[b, col] = 1.0 if ch.kind[i] == 1 else reach
+                reach += float(np.linalg.norm(ch.trans[i]))
+                if ch.kind[i] == 1:
+                    reach += float(max(abs(self.lower[col]), abs(self.upper[col])))
+                i = ch.parent[i]
+        return bound
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, nq={self.nq}, bodies={len(self.body_names)}, collision={self.collision!r})"
+
+
+def _capsule_shape(a, b, radius):
+    """A coal.Capsule and its world transform for the segment [a, b]."""
+    axis = b - a
+    length = float(np.linalg.norm(axis))
+    rot = np.eye(3)
+    if length > 1e-12:
+        z = axis / length
+        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        x /= np.linalg.norm(x)
+        rot = np.column_stack([x, np.cross(z, x), z])
+    return coal.Capsule(radius, length), coal.Transform3s(rot, 0.5 * (a + b))
+
+
+def _choose_joints(full, joints, lock, where):
+    movable = [full.names[i] for i in range(1, full.njoints) if full.joints[i].nq > 0]
+    if joints is None:
+        joints = [n for n in movable if n not in lock]
+    for name in list(joints) + list(lock):
+        if name not in movable:
+            raise RobotError(f"{where}: unknown joint {name!r} (movable joints: {', '.join(movable)})")
+    both = set(joints) & set(lock)
+    if both:
+        raise RobotError(f"{where}: joint {sorted(both)[0]!r} is both controlled and locked")
+    if not joints:
+        raise RobotError(f"{where}: no joint left to control")
+    q_ref = pin.neutral(full)
+    locked_ids = []
+    for name in movable:
+        if name in joints:
+            continue
+        jid = full.getJointId(name)
+        if name in lock:
+            q_ref[full.joints[jid].idx_q] = float(lock[name])
+        locked_ids.append(jid)
+    return tuple(joints), locked_ids, q_ref
+
+
+def _bodies(model, geometry_model) -> list[tuple[str, list[int]]]:
+    """Links with collision geometry, in kinematic order: (link name, geometry ids)."""
+    groups: dict[str, list[int]] = {}
+    order: dict[str, tuple[int, int]] = {}
+    for gid, obj in enumerate(geometry_model.geometryObjects):
+        link = model.frames[obj.parentFrame].name
+        groups.setdefault(link, []).append(gid)
+        order.setdefault(link, (obj.parentJoint, gid))
+    return [(link, groups[link]) for link in sorted(groups, key=lambda n: order[n])]
+
+
+def _per_joint(value, names, key, where) -> np.ndarray:
+    if isinstance(value, Mapping):
+        unknown = [k for k in value if k not in names]
+        if unknown:
+            raise RobotError(f"{where}: limits.{key}: unknown joint {unknown[0]!r}")
+        return value
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(len(names), float(arr))
+    if arr.shape != (len(names),):
+        raise RobotError(f"{where}: limits.{key} needs {len(names)} values (one per joint), got {arr.shape}")
+    return dict(zip(names, arr, strict=True))
+
+
+def _limits(model, overrides, where) -> dict:
+    names = [model.names[i] for i in range(1, model.njoints)]
+    lim = {
+        "lower": np.array(model.lowerPositionLimit, dtype=float),
+        "upper": np.array(model.upperPositionLimit, dtype=float),
+        "velocity": np.array(model.velocityLimit, dtype=float),
+        "acceleration": np.full(model.nq, DEFAULT_ACCELERATION),
+    }
+    unknown = sorted(set(overrides) - set(lim))
+    if unknown:
+        raise RobotError(f"{where}: unknown limit {unknown[0]!r} (known: lower, upper, velocity, acceleration)")
+    for key, value in overrides.items():
+        for joint, v in _per_joint(value, names, key, where).items():
+            lim[key][names.index(joint)] = float(v)
+    for i, name in enumerate(names):
+        if not (np.isfinite(lim["lower"][i]) and np.isfinite(lim["upper"][i]) and lim["lower"][i] < lim["upper"][i]):
+            raise RobotError(f"{where}: joint {name!r} has no finite position limits "
+                             f"[{lim['lower'][i]}, {lim['upper'][i]}]")
+        for key in ("velocity", "acceleration"):
+            if not (np.isfinite(lim[key][i]) and lim[key][i] > 0):
+                raise RobotError(f"{where}: joint {name!r} needs a positive {key} limit, got {lim[key][i]}")
+    return lim
+
+
+def _home(model, home, lim, where) -> np.ndarray:
+    if home is None:
+        return np.clip(pin.neutral(model), lim["lower"], lim["upper"])
+    q = np.asarray(home, dtype=float)
+    if q.shape != (model.nq,):
+        raise RobotError(f"{where}: home needs {model.nq} values, got {q.shape}")
+    if np.any(q < lim["lower"]) or np.any(q > lim["upper"]):
+        raise RobotError(f"{where}: home pose {q.tolist()} is outside the joint limits")
+    return q

@@ -1,0 +1,141 @@
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import armadapt as aa
+from armadapt.errors import RobotError
+from armadapt.robot import default_package_dirs, resolve_path
+
+
+def _urdf_limits(urdf_ref, names):
+    root = ET.parse(resolve_path(urdf_ref, default_package_dirs())).getroot()
+    out = {}
+    for joint in root.iter("joint"):
+        if joint.get("name") in names:
+            lim = joint.find("limit")
+            out[joint.get("name")] = (float(lim.get("lower")), float(lim.get("upper")), float(lim.get("velocity")))
+    return out
+
+
+def test_panda_joints_limits_and_locked_fingers(panda):
+    assert panda.joint_names == tuple(f"panda_joint{i}" for i in range(1, 8))
+    assert panda.nq == 7
+    limits = _urdf_limits("package://example-robot-data/robots/panda_description/urdf/panda.urdf",
+                          panda.joint_names)
+    for i, name in enumerate(panda.joint_names):
+        lo, hi, vel = limits[name]
+        assert panda.lower[i] == lo and panda.upper[i] == hi and panda.velocity_limit[i] == vel
+    assert np.array_equal(panda.acceleration_limit, [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+    # fingers locked at 0.04: compare a finger frame with the full model at the same pose
+    full = pin.buildModelFromUrdf(str(resolve_path(
+        "package://example-robot-data/robots/panda_description/urdf/panda.urdf", default_package_dirs())))
+    data = full.createData()
+    q_full = pin.neutral(full)
+    q_full[:7] = panda.home
+    q_full[7:] = 0.04
+    pin.framesForwardKinematics(full, data, q_full)
+    expected = data.oMf[full.getFrameId("panda_leftfinger")].translation
+    assert np.allclose(panda.frame_placement(panda.home, "panda_leftfinger")[:3, 3], expected, atol=1e-12)
+    assert panda.within_limits(panda.home)
+    assert "panda_leftfinger" in panda.body_names and len(panda.body_names) == 11
+
+
+def test_every_mesh_part_is_inside_the_capsules(robots):
+    for robot in robots.values():
+        for report in robot.enclosure:
+            assert report.max_outside <= 1e-9, (robot.name, report)
+            assert report.volume_ratio > 1.0 and report.mean_gap >= 0.0
+
+
+def test_continuous_joints_become_limited_revolute_joints():
+    robot = aa.Robot.from_urdf("package://example-robot-data/robots/kinova_description/robots/kinova.urdf")
+    assert robot.nq == robot.model.nv  # one coordinate per joint
+    i = robot.joint_names.index("j2s6s200_joint_1")
+    assert robot.lower[i] == pytest.approx(-2 * np.pi) and robot.upper[i] == pytest.approx(2 * np.pi)
+
+
+def test_joints_and_lock_options():
+    urdf = "package://example-robot-data/robots/panda_description/urdf/panda.urdf"
+    robot = aa.Robot.from_urdf(urdf, joints=["panda_joint1", "panda_joint2"], lock={"panda_joint4": -1.0})
+    assert robot.joint_names == ("panda_joint1", "panda_joint2")
+    everything = aa.Robot.from_urdf(urdf)
+    assert everything.nq == 9  # fingers included when nothing is locked
+    with pytest.raises(RobotError, match="unknown joint 'nope'"):
+        aa.Robot.from_urdf(urdf, joints=["nope"])
+    with pytest.raises(RobotError, match="both controlled and locked"):
+        aa.Robot.from_urdf(urdf, joints=["panda_joint1"], lock={"panda_joint1": 0.0})
+
+
+def test_self_clearance(panda):
+    d, pair = panda.self_clearance(panda.home)
+    assert d > 0 and pair is not None
+    names = panda.capsule_clearance.body_names
+    assert all(frozenset((names[i], names[j])) != frozenset(("panda_hand", "panda_link7"))
+               for i, j in panda.self_pairs)
+    folded = panda.home.copy()
+    folded[3] = panda.lower[3]
+    folded[5] = panda.upper[5]
+    assert panda.self_clearance(folded)[0] < d
+
+
+def test_bad_robot_files(tmp_path):
+    with pytest.raises(RobotError, match="unknown robot 'robby'"):
+        aa.Robot.load("robby")
+    with pytest.raises(RobotError, match="URDF file not found"):
+        aa.Robot.from_urdf(tmp_path / "missing.urdf")
+    broken = tmp_path / "broken.urdf"
+    broken.write_text("<robot name='x'><link name='a'></robot>")
+    with pytest.raises(RobotError, match="not valid XML"):
+        aa.Robot.from_urdf(broken)
+    toml = tmp_path / "r.toml"
+    toml.write_text("urdf = 'x.urdf'\nbogus = 1\n")
+    with pytest.raises(RobotError, match="unknown key 'bogus'"):
+        aa.Robot.load(str(toml))
+    toml.write_text("urdf = [1\n")
+    with pytest.raises(RobotError, match="not valid TOML"):
+        aa.Robot.load(str(toml))
+    toml.write_text("urdf = 'package://nowhere/robot.urdf'\n")
+    with pytest.raises(RobotError, match="not found in the package folders"):
+        aa.Robot.load(str(toml))
+    with pytest.raises(RobotError, match="collision must be one of"):
+        aa.Robot.load("panda", collision="voxels")
+
+
+def test_limit_overrides_and_errors(tmp_path):
+    urdf = "package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
+    robot = aa.Robot.from_urdf(urdf, limits={"velocity": {"elbow_joint": 1.0}, "acceleration": 5.0})
+    assert robot.velocity_limit[robot.joint_names.index("elbow_joint")] == 1.0
+    assert np.all(robot.acceleration_limit == 5.0)
+    with pytest.raises(RobotError, match="limits.velocity: unknown joint 'x'"):
+        aa.Robot.from_urdf(urdf, limits={"velocity": {"x": 1.0}})
+    with pytest.raises(RobotError, match="needs 6 values"):
+        aa.Robot.from_urdf(urdf, limits={"lower": [0.0, 1.0]})
+    with pytest.raises(RobotError, match="positive velocity"):
+        aa.Robot.from_urdf(urdf, limits={"velocity": 0.0})
+    with pytest.raises(RobotError, match="tool frame 'nope'"):
+        aa.Robot.from_urdf(urdf, tool_frame="nope")
+
+
+def test_shipped_robots(robots):
+    assert robots["ur5"].nq == 6 and robots["xarm7"].nq == 7
+    for robot in robots.values():
+        assert robot.within_limits(robot.home)
+        assert np.all(robot.displacement_bound >= 0)
+        assert robot.tool_position(robot.home).shape == (3,)
+
+
+def test_displacement_bound_holds_for_joint_steps(robots):
+    rng = np.random.default_rng(7)
+    for robot in robots.values():
+        cc = robot.capsule_clearance
+        for _ in range(50):
+            q = rng.uniform(robot.lower, robot.upper)
+            dq = rng.normal(0, 0.3, robot.nq)
+            a0, b0 = cc.world_segments(q)
+            a1, b1 = cc.world_segments(q + dq)
+            moved = np.maximum(np.linalg.norm(a1 - a0, axis=1), np.linalg.norm(b1 - b0, axis=1))
+            body = np.repeat(np.arange(cc.n_bodies), np.diff(cc.body_start))
+            bound = robot.displacement_bound @ np.abs(dq)
+            assert np.all(moved <= bound[body] + 1e-12)
