@@ -11,6 +11,8 @@ from .basis import RBFBasis
 from .clearance import Clearance, TrajectoryClearance
 from .demos import Demo, load_demos
 from .errors import ArmadaptError
+from .human.predictor import HumanPredictor
+from .prediction import Prediction
 from .promp import ProMP
 from .robot import Robot
 
@@ -18,6 +20,8 @@ __all__ = [
     "ArmadaptError",
     "Clearance",
     "Demo",
+    "HumanPredictor",
+    "Prediction",
     "ProMP",
     "RBFBasis",
     "Robot",

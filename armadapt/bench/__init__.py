@@ -14,7 +14,7 @@ import os
 
 from .harness import Section
 
-SECTIONS = ("promp", "clearance")
+SECTIONS = ("promp", "clearance", "human")
 
 
 def machine() -> str:

@@ -1,0 +1,36 @@
+"""Human section: observe over a recorded stream, predict 50 particles x 20 steps."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from ..human.predictor import HumanPredictor
+from ..sim.human import PAPER_TASK, HumanParams, SimulatedHuman
+from .harness import Section, Timing, measure
+
+GOALS = {"B": [0.88, 0.02, 0.08], "C": [0.80, 0.48, 0.10], "D": [0.70, -0.25, 0.10], "E": [0.62, 0.28, 0.10]}
+
+
+def run(quick: bool = False) -> Section:
+    sec = Section("Human prediction (armadapt.human)")
+    human = SimulatedHuman(GOALS, PAPER_TASK, HumanParams(dwell={"B": 1.5}), rng=0)
+    times, obs = human.stream(20.0 if quick else 120.0)
+    pred = HumanPredictor()
+    samples = np.empty(len(times))
+    for k, (t, o) in enumerate(zip(times, obs, strict=True)):
+        start = time.perf_counter()
+        pred.observe(t, o)
+        samples[k] = time.perf_counter() - start
+    sec.add_timing(f"observe over a recorded {times[-1]:.0f} s stream (learning as it goes, "
+                   f"{len(pred.goals)} goals at the end)", Timing(samples), target=150e-6)
+    kf = KalmanFilter(dim_x=6, dim_z=3)
+    kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
+    z = np.zeros((3, 1))
+    sec.add_timing("for reference: filterpy KalmanFilter.update alone", measure(lambda: kf.update(z),
+                   repeats=500 if quick else 5000))
+    sec.add_timing("predict: 50 particles x 20 steps (1 s at 50 ms)",
+                   measure(lambda: pred.predict(1.0, 0.05, 50), repeats=100 if quick else 2000), target=1e-3)
+    return sec

@@ -1,0 +1,197 @@
+"""A simulated person doing a task over named goals: the stand-in for a real human.
+
+The person works through a task given as steps, each a set of goals visited in free
+order (the paper's task: ``[["D", "E"], ["B"], ["C"]]``, repeated). Between goals the
+wrist follows a minimum-jerk profile (Flash & Hogan 1985) along a slightly curved path
+(a sine bump perpendicular to the chord, mostly upward), with a duration that grows
+with distance and varies log-normally. At a goal the hand stops a little off the goal
+centre (parts lie in different places in a box), trembles slightly and stays for a
+log-normal dwell time. A motion-capture marker sees it at 100-120 Hz with Gaussian
+noise and dropouts (NaN) that come in short bursts.
+
+The person may react to the robot: ``may_reach(goal, t) -> bool`` is asked before each
+reach; while it says no, the person waits (the paper found that people wait rather
+than evade).
+
+This module shares no code with the predictor's motion model on purpose: it is the
+independent ground truth (current goal, true future positions) tests score against.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class HumanParams:
+    """Timing and noise of the simulated person (SI units)."""
+
+    rate: float = 110.0  # Hz, marker rate
+    rate_jitter: float = 0.1  # fraction of a sample period
+    marker_noise: float = 0.005  # m, RMS of the 3-D marker error (std per axis: this / sqrt 3)
+    dropout: float = 0.02  # fraction of samples lost
+    dropout_burst: float = 3.0  # mean number of samples per dropout burst
+    reach_base: float = 0.55  # s, reach duration = (base + per_metre * distance) * lognormal
+    reach_per_metre: float = 1.0  # s/m
+    reach_sigma: float = 0.12  # log-sd of the reach duration
+    curvature: tuple[float, float] = (0.04, 0.16)  # bump height as a fraction of the distance
+    placement: float = 0.008  # m, std per axis of where the hand stops around a goal
+    tremor: float = 0.0015  # m, amplitude of the hand's motion while it dwells
+    dwell: Mapping[str, float] = field(default_factory=dict)  # s, mean dwell per goal
+    default_dwell: float = 0.6  # s
+    dwell_sigma: float = 0.3  # log-sd of dwell times
+    wait_step: float = 0.1  # s, how long a blocked person waits before looking again
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of the timeline: a reach (``start != end``) or a dwell at ``goal``."""
+
+    t0: float
+    t1: float
+    start: np.ndarray
+    end: np.ndarray
+    goal: str
+    kind: str  # "reach", "dwell" or "wait"
+    bump: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tremor_phase: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def position(self, t: float, tremor: float = 0.0) -> np.ndarray:
+        if self.kind == "reach":
+            tau = min(max((t - self.t0) / (self.t1 - self.t0), 0.0), 1.0)
+            s = tau**3 * (10 - 15 * tau + 6 * tau * tau)
+            return self.start + s * (self.end - self.start) + np.sin(np.pi * s) * self.bump
+        # smooth tremor that starts from zero, so the path stays continuous
+        phase = 2 * np.pi * np.array([1.1, 1.7, 2.3]) * (t - self.t0) + self.tremor_phase
+        return self.end + tremor * (np.sin(phase) - np.sin(self.tremor_phase))
+
+
+class SimulatedHuman:
+    """A person doing ``task`` over ``goals``; see the module docstring."""
+
+    def __init__(self, goals: Mapping[str, Sequence[float]], task: Sequence[Sequence[str]],
+                 params: HumanParams | None = None, rng=None, start: str | None = None,
+                 may_reach: Callable[[str, float], bool] | None = None):
+        self.goals = {k: np.asarray(v, dtype=float) for k, v in goals.items()}
+        self.task = [list(step) for step in task]
+        for step in self.task:
+            for goal in step:
+                if goal not in self.goals:
+                    raise KeyError(f"task goal {goal!r} is not one of {sorted(self.goals)}")
+        self.params = params or HumanParams()
+        self.rng = np.random.default_rng(rng)
+        self.may_reach = may_reach
+        first = start or self.task[-1][0]
+        p0 = self._stop_point(first)
+        self.segments: list[Segment] = [self._dwell(0.0, first, p0)]
+        self._plan: list[str] = []
+        self._pending_goal: str | None = None
+        self.cycles_done = 0
+        self._next_sample = 0.0
+        self._dropping = False
+
+    # ---------------------------------------------------------------- timeline
+    def _stop_point(self, goal: str) -> np.ndarray:
+        return self.goals[goal] + self.rng.normal(0.0, self.params.placement, 3)
+
+    def _dwell(self, t0: float, goal: str, point: np.ndarray, kind: str = "dwell", length: float | None = None):
+        p = self.params
+        if length is None:
+            mean = p.dwell.get(goal, p.default_dwell)
+            length = mean * np.exp(p.dwell_sigma * self.rng.standard_normal() - 0.5 * p.dwell_sigma**2)
+        return Segment(t0, t0 + length, point, point, goal, kind, tremor_phase=self.rng.uniform(0, 2 * np.pi, 3))
+
+    def _reach(self, t0: float, start: np.ndarray, goal: str) -> Segment:
+        p = self.params
+        end = self._stop_point(goal)
+        chord = end - start
+        dist = float(np.linalg.norm(chord))
+        duration = (p.reach_base + p.reach_per_metre * dist) * np.exp(
+            p.reach_sigma * self.rng.standard_normal() - 0.5 * p.reach_sigma**2)
+        direction = chord / max(dist, 1e-9)
+        up = np.array([0.0, 0.0, 1.0]) + 0.5 * self.rng.standard_normal(3)
+        normal = up - (up @ direction) * direction
+        normal /= max(np.linalg.norm(normal), 1e-9)
+        bump = self.rng.uniform(*p.curvature) * dist * normal
+        return Segment(t0, t0 + duration, start, end, goal, "reach", bump)
+
+    def _next_goal(self) -> str:
+        """The next goal of the task; a new cycle starts when the plan runs out."""
+        if not self._plan:
+            for step in self.task:
+                order = list(step)
+                self.rng.shuffle(order)
+                self._plan += order
+        goal = self._plan.pop(0)
+        if not self._plan:
+            self.cycles_done += 1
+        return goal
+
+    def _extend(self, t: float) -> None:
+        while self.segments[-1].t1 <= t:
+            last = self.segments[-1]
+            here = last.position(last.t1, self.params.tremor)  # each segment starts where the last ended
+            if last.kind == "reach":
+                self.segments.append(self._dwell(last.t1, last.goal, here))
+                continue
+            goal = self._pending_goal or self._next_goal()
+            if self.may_reach is not None and not self.may_reach(goal, last.t1):
+                self._pending_goal = goal
+                self.segments.append(self._dwell(last.t1, last.goal, here, "wait", self.params.wait_step))
+                continue
+            self._pending_goal = None
+            self.segments.append(self._reach(last.t1, here, goal))
+
+    def segment_at(self, t: float) -> Segment:
+        """The timeline segment that contains time ``t``."""
+        self._extend(t)
+        for seg in reversed(self.segments):
+            if seg.t0 <= t:
+                return seg
+        return self.segments[0]
+
+    def position(self, t: float) -> np.ndarray:
+        """True wrist position at time ``t`` (m)."""
+        return self.segment_at(t).position(t, self.params.tremor)
+
+    def target(self, t: float) -> str:
+        """The goal the hand is reaching for or resting at, at time ``t``."""
+        return self.segment_at(t).goal
+
+    def reaches(self, t_end: float | None = None) -> list[Segment]:
+        """Every reach that has started (before ``t_end``)."""
+        return [s for s in self.segments if s.kind == "reach" and (t_end is None or s.t0 < t_end)]
+
+    # ----------------------------------------------------------------- sensing
+    def sample_times(self, t_end: float) -> np.ndarray:
+        """Marker sample times from the last one up to ``t_end`` (irregular)."""
+        p = self.params
+        out = []
+        while self._next_sample <= t_end:
+            out.append(self._next_sample)
+            self._next_sample += (1.0 / p.rate) * (1.0 + p.rate_jitter * self.rng.uniform(-1.0, 1.0))
+        return np.array(out)
+
+    def observe(self, t: float) -> np.ndarray:
+        """What the marker reports at time ``t``: noisy position, or NaN when lost."""
+        p = self.params
+        if self._dropping:
+            self._dropping = self.rng.random() > 1.0 / p.dropout_burst
+        else:
+            start = p.dropout / (p.dropout_burst * max(1.0 - p.dropout, 1e-9))
+            self._dropping = self.rng.random() < start
+        if self._dropping:
+            return np.full(3, np.nan)
+        return self.position(t) + self.rng.normal(0.0, p.marker_noise / np.sqrt(3.0), 3)
+
+    def stream(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
+        """Sample times (n,) and observations (n, 3) for the next ``duration`` seconds."""
+        times = self.sample_times(self._next_sample + duration)
+        return times, np.array([self.observe(t) for t in times]).reshape(-1, 3)
+
+
+PAPER_TASK = (("D", "E"), ("B",), ("C",))
+"""The paper's task: parts from boxes D and E in free order, assembly at B, delivery at C."""

@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from armadapt.human.kalman import HandFilter, _mahalanobis3
+
+NOISE = 0.005 / np.sqrt(3)  # 5 mm RMS 3-D marker error
+
+
+def min_jerk_reach(distance=0.4, duration=1.0, rate=110.0, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(-0.5, duration + 0.5, 1 / rate)
+    tau = np.clip(t / duration, 0, 1)
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    sd = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
+    direction = np.array([1.0, 0.5, 0.2]) / np.linalg.norm([1.0, 0.5, 0.2])
+    pos = np.outer(distance * s, direction) + [0.6, 0.0, 0.1]
+    vel = np.outer(distance * sd, direction)
+    return t, pos, vel, pos + rng.normal(0, NOISE, pos.shape)
+
+
+def test_velocity_error_on_a_minimum_jerk_reach():
+    errors = []
+    for seed in range(5):
+        t, pos, vel, obs = min_jerk_reach(seed=seed)
+        f = HandFilter()
+        for k in range(len(t)):
+            f.update(t[k], obs[k])
+            if 0.0 <= t[k] <= 1.0:
+                errors.append(np.linalg.norm(f.velocity - vel[k]))
+    assert np.sqrt(np.mean(np.square(errors))) < 0.1
+
+
+def test_dropouts_and_outliers_do_not_derail_it():
+    t, pos, vel, obs = min_jerk_reach(seed=1)
+    obs = obs.copy()
+    gap = (t > 0.3) & (t < 0.6)  # 0.3 s marker loss in the middle of the reach
+    obs[gap] = np.nan
+    outliers = np.flatnonzero(t > 0.7)[:: 9][:5]
+    obs[outliers] += [0.5, 0.0, 0.0]  # 0.5 m jumps
+    f = HandFilter()
+    worst_after = 0.0
+    used = []
+    for k in range(len(t)):
+        used.append(f.update(t[k], obs[k]))
+        if t[k] > 0.7:
+            worst_after = max(worst_after, np.linalg.norm(f.position - pos[k]))
+    assert not any(used[k] for k in outliers)
+    assert f.rejected_total == len(outliers)
+    assert worst_after < 0.03
+    assert np.linalg.norm(f.velocity - vel[-1]) < 0.1
+
+
+def test_lost_marker_predicts_and_irregular_rates():
+    f = HandFilter()
+    f.update(0.0, np.zeros(3))
+    for k in range(1, 50):
+        f.update(k * 0.01, np.array([0.5 * k * 0.01, 0.0, 0.0]))
+    before = f.position
+    assert not f.update(0.55, np.full(3, np.nan))
+    assert f.position[0] > before[0]  # predicted forward with the velocity
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.uniform(0.004, 0.02, 200))
+    g = HandFilter()
+    for tt in times:
+        g.update(tt, np.array([0.3 * tt, 0.0, 0.0]))
+    assert g.velocity[0] == pytest.approx(0.3, abs=0.02)
+
+
+def test_mahalanobis_helper():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.normal(size=(3, 3))
+        s = a @ a.T + 0.1 * np.eye(3)
+        y = rng.normal(size=3)
+        assert _mahalanobis3(s, y) == pytest.approx(y @ np.linalg.solve(s, y), rel=1e-10)
