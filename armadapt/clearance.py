@@ -81,6 +81,24 @@ class TrajectoryClearance:
         return Clearance(self.distance[k], jac, self.active[k])
 
 
+@dataclass(frozen=True, eq=False)
+class NearestClearance:
+    """The ``k`` nearest spheres per (configuration, body), nearest first.
+
+    ``distance`` (K, B, k) in m (inf where fewer than k spheres are within the
+    activation distance), ``sphere`` (K, B, k) their indices (-1 for none),
+    ``jacobian`` (K, B, k, nq) or None.
+    """
+
+    distance: np.ndarray
+    sphere: np.ndarray
+    jacobian: np.ndarray | None
+
+    @property
+    def min(self) -> float:
+        return float(self.distance[..., 0].min()) if self.distance.size else float("inf")
+
+
 def as_spheres(centers, radii, n_conf: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Validate sphere centres and radii.
 
@@ -124,6 +142,7 @@ class CapsuleClearance:
         self.prim_a = np.array([c.a for c in caps], dtype=float).reshape(-1, 3)
         self.prim_b = np.array([c.b for c in caps], dtype=float).reshape(-1, 3)
         self.prim_r = np.array([c.radius for c in caps], dtype=float)
+        self.prim_joint = np.array([c.joint for c in caps], dtype=np.int64)
         counts = np.bincount([index[c.body] for c in caps], minlength=len(self.body_names))
         self.body_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self.body_joint = np.zeros(len(self.body_names), dtype=np.int64)
@@ -162,14 +181,46 @@ class CapsuleClearance:
         )
         return TrajectoryClearance(dist, jac if jacobian else None, active)
 
+    def nearest(self, q, centers, radii, k: int = 3, jacobian: bool = True, activation: float = np.inf,
+                ) -> NearestClearance:
+        """The ``k`` nearest spheres of every body at each configuration, with Jacobians.
+
+        Like :meth:`evaluate`, but keeps only the ``k`` smallest distances per
+        (configuration, body) and computes Jacobians for those alone: a trajectory
+        against a particle cloud needs the worst few pairs of each body, not all of them.
+        """
+        q2 = np.ascontiguousarray(np.atleast_2d(np.asarray(q, dtype=float)))
+        c, r = as_spheres(centers, radii, len(q2))
+        rots, origins = self.chain.forward(q2)
+        n_conf = len(q2)
+        dist = np.full((n_conf, self.n_bodies, k), np.inf)
+        index = np.full((n_conf, self.n_bodies, k), -1, dtype=np.int64)
+        jac = np.zeros((n_conf, self.n_bodies, k, self.chain.nq))
+        ch = self.chain
+        capsule_sphere_nearest(
+            rots, origins, self.prim_a, self.prim_b, self.prim_r, self.body_start, self.body_joint,
+            self.body_centre, self.body_radius, c, r, float(activation), jacobian,
+            ch.parent, ch.axis, ch.kind, ch.q_index, dist, index, jac,
+        )
+        return NearestClearance(dist, index, jac if jacobian else None)
+
     def world_segments(self, q) -> tuple[np.ndarray, np.ndarray]:
         """World endpoints (P, 3), (P, 3) of every capsule at configuration ``q``."""
+        a, b = self.world_segments_batch(np.atleast_2d(q))
+        return a[0], b[0]
+
+    def world_segments_batch(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """World endpoints (K, P, 3), (K, P, 3) of every capsule at configurations (K, nq)."""
         rots, origins = self.chain.forward(q)
-        joints = np.array([c.joint for c in self.capsules], dtype=np.int64)
-        rot, org = rots[0, joints], origins[0, joints]
-        a = np.einsum("pij,pj->pi", rot, self.prim_a) + org
-        b = np.einsum("pij,pj->pi", rot, self.prim_b) + org
+        a = np.empty((len(rots), len(self.capsules), 3))
+        b = np.empty_like(a)
+        place_segments(rots, origins, self.prim_joint, self.prim_a, self.prim_b, a, b)
         return a, b
+
+    @property
+    def primitive_body(self) -> np.ndarray:
+        """Body index of each capsule, (P,)."""
+        return np.repeat(np.arange(self.n_bodies), np.diff(self.body_start))
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -237,6 +288,104 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
                             vx, vy, vz = ax, ay, az
                         jac[k, b, s, q_index[i]] = -(nx * vx + ny * vy + nz * vz)
                         i = parent[i]
+
+
+@numba.njit(cache=True)
+def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
+                           centers, radii, activation, want_jac, parent, axis, kind, q_index,
+                           dist, index, jac):  # pragma: no cover - compiled
+    """Fill ``dist``/``index``/``jac`` (K, B, k[, nq]) with each body's k nearest spheres."""
+    n_conf = centers.shape[0]
+    n_sph = centers.shape[1]
+    n_body = body_joint.shape[0]
+    n_keep = dist.shape[2]
+    wa = np.empty((prim_r.shape[0], 3))
+    wb = np.empty((prim_r.shape[0], 3))
+    keep_c = np.empty((n_keep, 3))
+    keep_n = np.empty((n_keep, 3))
+    for k in range(n_conf):
+        for b in range(n_body):
+            j = body_joint[b]
+            rot = rots[k, j]
+            org = origins[k, j]
+            for p in range(body_start[b], body_start[b + 1]):
+                for r in range(3):
+                    wa[p, r] = org[r] + rot[r, 0] * prim_a[p, 0] + rot[r, 1] * prim_a[p, 1] + rot[r, 2] * prim_a[p, 2]
+                    wb[p, r] = org[r] + rot[r, 0] * prim_b[p, 0] + rot[r, 1] * prim_b[p, 1] + rot[r, 2] * prim_b[p, 2]
+            bc0 = org[0] + rot[0, 0] * body_centre[b, 0] + rot[0, 1] * body_centre[b, 1] + rot[0, 2] * body_centre[b, 2]
+            bc1 = org[1] + rot[1, 0] * body_centre[b, 0] + rot[1, 1] * body_centre[b, 1] + rot[1, 2] * body_centre[b, 2]
+            bc2 = org[2] + rot[2, 0] * body_centre[b, 0] + rot[2, 1] * body_centre[b, 1] + rot[2, 2] * body_centre[b, 2]
+            for s in range(n_sph):
+                px, py, pz = centers[k, s, 0], centers[k, s, 1], centers[k, s, 2]
+                lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_radius[b] - radii[k, s]
+                if lower > activation or lower >= dist[k, b, n_keep - 1]:
+                    continue
+                best = np.inf
+                cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
+                for p in range(body_start[b], body_start[b + 1]):
+                    abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
+                    denom = abx * abx + aby * aby + abz * abz
+                    t = 0.0
+                    if denom > 1e-24:
+                        t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
+                        t = min(max(t, 0.0), 1.0)
+                    qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
+                    dx, dy, dz = px - qx, py - qy, pz - qz
+                    norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    d = norm - prim_r[p] - radii[k, s]
+                    if d < best:
+                        best = d
+                        cx, cy, cz = qx, qy, qz
+                        if norm > 1e-12:
+                            nx, ny, nz = dx / norm, dy / norm, dz / norm
+                        else:
+                            nx, ny, nz = _orthogonal(abx, aby, abz)
+                if best >= dist[k, b, n_keep - 1]:
+                    continue
+                slot = n_keep - 1  # insertion into the sorted keep list
+                while slot > 0 and dist[k, b, slot - 1] > best:
+                    dist[k, b, slot] = dist[k, b, slot - 1]
+                    index[k, b, slot] = index[k, b, slot - 1]
+                    for r in range(3):
+                        keep_c[slot, r] = keep_c[slot - 1, r]
+                        keep_n[slot, r] = keep_n[slot - 1, r]
+                    slot -= 1
+                dist[k, b, slot] = best
+                index[k, b, slot] = s
+                keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2] = cx, cy, cz
+                keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2] = nx, ny, nz
+            if want_jac:
+                for slot in range(n_keep):
+                    if index[k, b, slot] < 0:
+                        break
+                    i = j
+                    while i > 0:
+                        ax = rots[k, i, 0, 0] * axis[i, 0] + rots[k, i, 0, 1] * axis[i, 1] + rots[k, i, 0, 2] * axis[i, 2]
+                        ay = rots[k, i, 1, 0] * axis[i, 0] + rots[k, i, 1, 1] * axis[i, 1] + rots[k, i, 1, 2] * axis[i, 2]
+                        az = rots[k, i, 2, 0] * axis[i, 0] + rots[k, i, 2, 1] * axis[i, 1] + rots[k, i, 2, 2] * axis[i, 2]
+                        if kind[i] == 0:
+                            rx = keep_c[slot, 0] - origins[k, i, 0]
+                            ry = keep_c[slot, 1] - origins[k, i, 1]
+                            rz = keep_c[slot, 2] - origins[k, i, 2]
+                            vx, vy, vz = ay * rz - az * ry, az * rx - ax * rz, ax * ry - ay * rx
+                        else:
+                            vx, vy, vz = ax, ay, az
+                        jac[k, b, slot, q_index[i]] = -(keep_n[slot, 0] * vx + keep_n[slot, 1] * vy
+                                                        + keep_n[slot, 2] * vz)
+                        i = parent[i]
+
+
+@numba.njit(cache=True)
+def place_segments(rots, origins, prim_joint, prim_a, prim_b, out_a, out_b):  # pragma: no cover - compiled
+    """World capsule end points for every configuration: ``oR_j a + o_j``."""
+    for k in range(rots.shape[0]):
+        for p in range(prim_joint.shape[0]):
+            j = prim_joint[p]
+            for r in range(3):
+                out_a[k, p, r] = (origins[k, j, r] + rots[k, j, r, 0] * prim_a[p, 0] + rots[k, j, r, 1] * prim_a[p, 1]
+                                  + rots[k, j, r, 2] * prim_a[p, 2])
+                out_b[k, p, r] = (origins[k, j, r] + rots[k, j, r, 0] * prim_b[p, 0] + rots[k, j, r, 1] * prim_b[p, 1]
+                                  + rots[k, j, r, 2] * prim_b[p, 2])
 
 
 @numba.njit(cache=True)

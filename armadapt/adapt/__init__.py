@@ -1,0 +1,1 @@
+"""Online adaptation of a running ProMP: spatial deformation and temporal scaling."""

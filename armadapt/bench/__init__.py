@@ -14,7 +14,7 @@ import os
 
 from .harness import Section
 
-SECTIONS = ("promp", "clearance", "human")
+SECTIONS = ("promp", "clearance", "human", "spatial")
 
 
 def machine() -> str:
