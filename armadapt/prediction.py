@@ -70,12 +70,19 @@ class Prediction:
     def step_window(self, t_start: float, t_end: float) -> slice:
         """The steps whose sampling intervals ``[t_s - dt/2, t_s + dt/2]`` meet
         ``[t_start, t_end]`` (the steps that describe the hand during that time)."""
-        if self.n_steps == 0:
-            return slice(0, 0)
-        dt = self.times[1] - self.times[0] if self.n_steps > 1 else self.times[0] - self.t0
-        lo = int(np.searchsorted(self.times + 0.5 * dt, t_start, side="left"))
-        hi = int(np.searchsorted(self.times - 0.5 * dt, t_end, side="right"))
-        return slice(min(lo, self.n_steps), max(min(hi, self.n_steps), min(lo, self.n_steps)))
+        lo, hi = self.step_windows(np.array([t_start]), np.array([t_end]))
+        return slice(int(lo[0]), int(hi[0]))
+
+    def step_windows(self, t_start: np.ndarray, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`step_window` for many time intervals at once: arrays ``lo``, ``hi``."""
+        n = self.n_steps
+        if n == 0:
+            zeros = np.zeros(len(t_start), dtype=np.int64)
+            return zeros, zeros
+        dt = self.times[1] - self.times[0] if n > 1 else self.times[0] - self.t0
+        lo = np.minimum(np.searchsorted(self.times + 0.5 * dt, t_start, side="left"), n)
+        hi = np.minimum(np.searchsorted(self.times - 0.5 * dt, t_end, side="right"), n)
+        return lo, np.maximum(hi, lo)
 
     def all_points(self) -> np.ndarray:
         """Every particle at every time, (S * M, 3)."""

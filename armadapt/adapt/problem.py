@@ -1,28 +1,12 @@
 """The spatial-deformation problem at one replan: what must hold, evaluated for any w.
 
-The robot is at ``phase`` at time ``t0`` and moves at ``phase_rate`` (1/s), so
-waypoint phase ``z`` is reached at ``t(z) = t0 + (z - phase) / phase_rate``. For
-weights ``w`` the plan is ``q(z) = Psi(z)^T w`` and, for the ``n_waypoints`` phases
-``z_j`` from ``phase`` to 1:
+On top of the clearance of :mod:`armadapt.adapt.path` (time-indexed, whole arm, safe
+between waypoints), the plan must keep
 
-- clearance: every body b keeps ``d_bj(w) - delta_bj(w) >= margin`` against every
-  sphere due during waypoint j's time window, where ``d_bj`` is the capsule distance
-  at ``q(z_j)`` and ``delta_bj`` bounds how far any point of body b moves while the
-  phase runs over the window ``[z_{j-1/2}, z_{j+1/2}]``. A capsule moves rigidly, so
-  every point of it moves at most as far as the farther of its two segment end
-  points (the motion is affine along the segment); the end points are placed exactly
-  at ``SUBSAMPLES`` sub-phases per half window, and between sub-phases a point moves
-  at most ``sum_i rho_bi |dq_i|`` (``rho`` = the lever arms of
-  :attr:`armadapt.Robot.displacement_bound`). So
-  ``delta_bj = max_sub |end point shift| + max_sub-interval sum_i rho_bi |dq_i|``.
-  The spheres of a window are the forecast steps
-  whose sampling intervals meet it, each grown by half the particle's motion to its
-  neighbouring steps. So the whole arm stays clear between waypoints too, not only at
-  them (the arm-wide generalisation of the paper's segment distance, eq. (3)).
 - joint position limits, and velocity limits ``|dq/dz| phase_rate <= v_max``, on a
   grid of phases up to the end of the motion (also past the forecast horizon);
-- continuity: position and velocity at ``phase`` stay within tolerances of the plan
-  being executed (the paper's ``epsilon_w`` bound).
+- continuity: position and velocity at ``phase`` within tolerances of the plan being
+  executed (the paper's ``epsilon_w`` bound).
 
 The objective is the Mahalanobis distance ``(w - mu_w)^T D (w - mu_w)`` with
 ``D = diag(Sigma_w)^-1`` ("diag", the paper's default) or ``(Sigma_w + reg diag
@@ -40,9 +24,8 @@ from scipy import linalg
 
 from ..errors import InputError
 from ..prediction import Prediction
+from .path import PathCheck
 
-FAR = 1.0e3  # m: where unused sphere slots sit
-SUBSAMPLES = 4  # sub-phases per half window for the motion bound
 LINEAR_TOL = 1e-6  # rad, rad/s: slack granted to the linear rows (QP tolerance)
 
 
@@ -97,69 +80,25 @@ class Evaluation:
         return float(self.slack.min() + margin) if self.slack.size else float("inf")
 
 
-class DeformationProblem:
+class DeformationProblem(PathCheck):
     """Everything :class:`~armadapt.adapt.spatial.SpatialDeformer` needs at one replan."""
 
     def __init__(self, robot, promp, d_matrix, margin, phase, weights, prediction: Prediction, phase_rate,
                  n_waypoints=30, n_limit_samples=40, position_tol=1e-3, velocity_tol=1e-2, activation=0.3,
                  limit_pad=1e-3):
-        if not (np.isfinite(phase) and 0.0 <= phase <= 1.0):
-            raise InputError(f"phase must be in [0, 1], got {phase}")
         if not (np.isfinite(phase_rate) and phase_rate > 0):
             raise InputError(f"phase_rate must be positive, got {phase_rate}")
         w = np.asarray(weights, dtype=float)
         if w.shape != (promp.n_weights,) or not np.all(np.isfinite(w)):
             raise InputError(f"weights must be {promp.n_weights} finite numbers, got shape {w.shape}")
-        if not isinstance(prediction, Prediction):
-            raise InputError("prediction must be an armadapt.Prediction")
-        self.robot, self.promp, self.margin = robot, promp, float(margin)
+        super().__init__(robot, promp, margin, phase, prediction, phase_rate, n_waypoints, activation)
         self.d_matrix, self.mu = d_matrix, promp.mu_w
-        self.phase, self.phase_rate, self.t0 = float(phase), float(phase_rate), prediction.t0
+        self.phase_rate = float(phase_rate)
         self.given = w
-        self.activation = float(activation)
-        self.nq, self.n_basis = promp.n_joints, promp.n_basis
-        self._waypoints(n_waypoints)
-        self._spheres(prediction)
         self._limits(n_limit_samples, limit_pad)
         self._continuity(position_tol, velocity_tol)
-        self.lever = robot.displacement_bound  # (B, nq)
 
     # ------------------------------------------------------------ set-up
-    def _waypoints(self, n: int) -> None:
-        z = np.linspace(self.phase, 1.0, max(int(n), 2))
-        self.z = z
-        self.times = self.t0 + (z - self.phase) / self.phase_rate
-        self.phi = self.promp.basis(z)  # (J, N)
-        edges = np.concatenate([[z[0]], 0.5 * (z[1:] + z[:-1]), [z[-1]]])
-        self.window = np.column_stack([edges[:-1], edges[1:]])  # (J, 2) phase windows
-        # sub-grids from each waypoint to both window edges, for the motion bound
-        frac = np.linspace(0.0, 1.0, SUBSAMPLES + 1)
-        left = z[:, None] + (self.window[:, :1] - z[:, None]) * frac
-        right = z[:, None] + (self.window[:, 1:] - z[:, None]) * frac
-        self.sub_phi = self.promp.basis(np.concatenate([left.ravel(), right.ravel()]))
-
-    def _spheres(self, pred: Prediction) -> None:
-        n_wp = len(self.z)
-        t_window = self.t0 + (self.window - self.phase) / self.phase_rate
-        pts, step_move = pred.points, np.zeros(pred.points.shape[:2])
-        if pred.n_steps > 1:
-            hop = np.linalg.norm(np.diff(pts, axis=0), axis=2)  # (S-1, M)
-            step_move[:-1] = np.maximum(step_move[:-1], hop)
-            step_move[1:] = np.maximum(step_move[1:], hop)
-        radii_all = pred.radius + 0.5 * step_move
-        selected = []
-        for j in range(n_wp):
-            window = pred.step_window(t_window[j, 0], t_window[j, 1])
-            selected.append(window)
-        size = max([s.stop - s.start for s in selected] + [0]) * pred.n_particles
-        self.centers = np.full((n_wp, max(size, 1), 3), FAR)
-        self.radii = np.zeros((n_wp, max(size, 1)))
-        for j, window in enumerate(selected):
-            c = pts[window].reshape(-1, 3)
-            self.centers[j, :len(c)] = c
-            self.radii[j, :len(c)] = radii_all[window].reshape(-1)
-        self.has_spheres = np.array([s.stop > s.start for s in selected])
-
     def _limits(self, n: int, pad: float) -> None:
         self.z_lim = np.linspace(self.phase, 1.0, max(int(n), 2))
         self.phi_lim = self.promp.basis(self.z_lim)
@@ -185,29 +124,11 @@ class DeformationProblem:
     def objective_gradient(self, w) -> np.ndarray:
         return 2.0 * self.d_matrix @ (w - self.mu)
 
-    def configurations(self, w) -> np.ndarray:
-        """Joint positions at the waypoints, (J, nq)."""
-        return self.phi @ self.promp.weight_matrix(w).T
-
-    def inflation(self, w) -> np.ndarray:
-        """(J, B) motion bound ``delta_bj`` (module docstring)."""
-        n_wp, n_sub = len(self.z), SUBSAMPLES + 1
-        q = (self.sub_phi @ self.promp.weight_matrix(w).T).reshape(2, n_wp, n_sub, self.nq)
-        caps = self.robot.capsule_clearance
-        a, b = caps.world_segments_batch(q.reshape(-1, self.nq))
-        per_body = np.zeros((n_wp, caps.n_bodies))
-        _max_shift(a.reshape(2, n_wp, n_sub, -1, 3), b.reshape(2, n_wp, n_sub, -1, 3), caps.primitive_body, per_body)
-        step = np.abs(np.diff(q, axis=2)).max(axis=(0, 2))  # (J, nq): largest joint move per sub-interval
-        return per_body + step @ self.lever.T
-
     def evaluate(self, w, jacobian: bool = False, nearest: int = 3) -> Evaluation:
         """Check ``w``; keeps each body's ``nearest`` spheres per waypoint (and their
         Jacobians if asked), enough to build the QP rows from."""
         w = np.asarray(w, dtype=float)
-        q = self.configurations(w)
-        clr = self.robot.capsule_clearance.nearest(q, self.centers, self.radii, nearest, jacobian, self.activation)
-        infl = self.inflation(w)
-        slack = clr.distance[:, :, 0] - infl - self.margin
+        clr, infl, slack = self.clearance(w, jacobian, nearest)
         wm = self.promp.weight_matrix(w)
         q_lim = self.phi_lim @ wm.T
         dq_lim = self.dphi_lim @ wm.T
@@ -293,24 +214,6 @@ class DeformationProblem:
             n = self.nq * self.n_basis
             return np.zeros((0, n)), np.zeros(0), np.zeros(0)
         return np.array(rows), np.array(lo), np.array(hi)
-
-
-@numba.njit(cache=True)
-def _max_shift(a, b, prim_body, out):  # pragma: no cover - compiled
-    """out[j, body] = largest end point shift of the body's capsules from waypoint j
-    (sub-phase 0 of either half window) to any of its sub-phases."""
-    for half in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            for k in range(1, a.shape[2]):
-                for p in range(a.shape[3]):
-                    da = 0.0
-                    db = 0.0
-                    for r in range(3):
-                        da += (a[half, j, k, p, r] - a[half, j, 0, p, r]) ** 2
-                        db += (b[half, j, k, p, r] - b[half, j, 0, p, r]) ** 2
-                    shift = np.sqrt(max(da, db))
-                    if shift > out[j, prim_body[p]]:
-                        out[j, prim_body[p]] = shift
 
 
 @numba.njit(cache=True)
