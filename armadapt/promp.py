@@ -279,6 +279,38 @@ class ProMP:
         sigma.flat[:: d * n + 1] += 1e-10 * max(float(np.trace(self.sigma_w)) / (d * n), 1e-300)
         return ProMP(self.joint_names, self.basis, mu, sigma, self.noise, self.duration, self.demo_weights, dict(self.source))
 
+    def pass_through(self, z: float, q, dq=None) -> np.ndarray:
+        """Weights closest to ``mu_w`` that pass through ``q`` (and ``dq``, d q / d z) at
+        phase ``z``, closeness measured by ``diag(Sigma_w)^-1``.
+
+        With ``E`` the rows of ``Psi(z)^T`` (and its phase derivative) and
+        ``D^-1 = diag(Sigma_w)``: ``w = mu_w + D^-1 E^T (E D^-1 E^T)^-1 (e - E mu_w)``.
+        Unlike :meth:`condition`, the diagonal metric keeps the change where the basis
+        functions at ``z`` act (the full covariance of a dozen demos would spread it
+        over the whole motion): this is how a motion is joined to where the last one
+        ended.
+        """
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.shape != (self.n_joints,) or not np.all(np.isfinite(q)):
+            raise InputError(f"q must be {self.n_joints} finite numbers, got {np.shape(q)}")
+        d, n = self.n_joints, self.n_basis
+        rows, target = [], []
+        for k, value in ((0, q), (1, dq)):
+            if value is None:
+                continue
+            value = np.asarray(value, dtype=float).reshape(-1)
+            phi = self.basis(float(z), k)
+            for j in range(d):
+                row = np.zeros(d * n)
+                row[j * n:(j + 1) * n] = phi
+                rows.append(row)
+                target.append(value[j])
+        e, target = np.array(rows), np.array(target)
+        var = np.diag(self.sigma_w)
+        gram = (e * var) @ e.T
+        lam = np.linalg.solve(gram, target - e @ self.mu_w)
+        return self.mu_w + var * (e.T @ lam)
+
     def _via_cov(self, cov, n_via: int) -> np.ndarray:
         d = self.n_joints
         if cov is None:

@@ -19,7 +19,9 @@ against every sphere due during waypoint j's time window:
   each grown by half the particle's motion to its neighbouring steps.
 
 So the whole arm stays clear between waypoints too, not only at them: the arm-wide
-generalisation of the paper's segment distance (its eq. (3)).
+generalisation of the paper's segment distance (its eq. (3)). With ``hold`` > 0 the arm
+rests at the end of the motion for that long (a grasp or a release), and the last
+window lasts that much longer.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ class PathCheck:
     """Waypoints, time windows and forecast spheres of one replan (module docstring)."""
 
     def __init__(self, robot, promp, margin, phase, prediction: Prediction, timing, n_waypoints=30,
-                 activation=0.3):
+                 activation=0.3, hold: float = 0.0):
         if not (np.isfinite(phase) and 0.0 <= phase <= 1.0):
             raise InputError(f"phase must be in [0, 1], got {phase}")
         if not isinstance(prediction, Prediction):
@@ -53,6 +55,7 @@ class PathCheck:
         self.robot, self.promp, self.margin = robot, promp, float(margin)
         self.phase, self.t0 = float(phase), prediction.t0
         self.activation = float(activation)
+        self.hold = max(float(hold), 0.0)
         self.nq, self.n_basis = promp.n_joints, promp.n_basis
         self.lever = robot.displacement_bound  # (B, nq)
         self._waypoints(n_waypoints)
@@ -73,7 +76,8 @@ class PathCheck:
 
     def _spheres(self, pred: Prediction) -> None:
         n_wp = len(self.z)
-        t_window = self.arrival(self.window)
+        t_window = np.array(self.arrival(self.window), dtype=float)
+        t_window[-1, 1] += self.hold  # the arm rests at the end of the motion for ``hold`` s
         pts, step_move = pred.points, np.zeros(pred.points.shape[:2])
         if pred.n_steps > 1:
             hop = np.linalg.norm(np.diff(pts, axis=0), axis=2)  # (S-1, M)

@@ -85,13 +85,13 @@ class DeformationProblem(PathCheck):
 
     def __init__(self, robot, promp, d_matrix, margin, phase, weights, prediction: Prediction, phase_rate,
                  n_waypoints=30, n_limit_samples=40, position_tol=1e-3, velocity_tol=1e-2, activation=0.3,
-                 limit_pad=1e-3):
+                 limit_pad=1e-3, hold=0.0):
         if not (np.isfinite(phase_rate) and phase_rate > 0):
             raise InputError(f"phase_rate must be positive, got {phase_rate}")
         w = np.asarray(weights, dtype=float)
         if w.shape != (promp.n_weights,) or not np.all(np.isfinite(w)):
             raise InputError(f"weights must be {promp.n_weights} finite numbers, got shape {w.shape}")
-        super().__init__(robot, promp, margin, phase, prediction, phase_rate, n_waypoints, activation)
+        super().__init__(robot, promp, margin, phase, prediction, phase_rate, n_waypoints, activation, hold)
         self.d_matrix, self.mu = d_matrix, promp.mu_w
         self.phase_rate = float(phase_rate)
         self.given = w

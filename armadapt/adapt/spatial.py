@@ -75,7 +75,7 @@ class SpatialDeformer:
                  n_limit_samples: int = 40, position_tol: float = 1e-3, velocity_tol: float = 1e-2,
                  trust_region: float = 3.0, max_iterations: int = 12, time_budget: float = 0.01,
                  init_from_demos: bool = True, rows_per_waypoint: int = 2, full_reg: float = 0.05,
-                 restart_violation: float = 0.03, restarts: int = 4):
+                 restart_violation: float = 0.03, restarts: int = 4, hold: float = 0.0):
         if tuple(promp.joint_names) != tuple(robot.joint_names):
             raise InputError(f"the ProMP's joints {list(promp.joint_names)} are not the robot's "
                              f"{list(robot.joint_names)}")
@@ -96,13 +96,14 @@ class SpatialDeformer:
         self.violation_price = 1e4  # objective units per metre of margin violation
         self.target_slack = 2e-3  # m asked of the linearised rows beyond the margin
         self.restart_violation = float(restart_violation)
+        self.hold = float(hold)  # s the arm rests at the end of the motion (kept clear too)
         self._iteration_time = 1e-3
         self.restarts = int(restarts)
 
     def problem(self, phase, weights, prediction, phase_rate) -> DeformationProblem:
         """The nonlinear problem this deformer solves for one replan."""
         return DeformationProblem(self.robot, self.promp, self.d_matrix, self.margin, phase, weights, prediction,
-                                  phase_rate, **self.options)
+                                  phase_rate, hold=self.hold, **self.options)
 
     # -------------------------------------------------------------- solve
     def solve(self, phase: float, weights, prediction, phase_rate: float) -> Deformation:

@@ -34,7 +34,10 @@ The stop phase comes from a check of the remaining path of the whole arm
 forecast: ``"time-indexed"`` (the arm at phase z meets the hand the forecast has there
 at the time the arm would get there, resuming or cruising) or ``"conservative"`` (any
 forecast position at any time). ``z_stop`` is where the first unsafe window starts,
-backed off by ``safety_distance`` of arm motion along the path.
+backed off by ``safety_distance`` of arm motion along the path. Stopping is not always
+the safer choice: when the forecast hand is on its way into the margin of the arm
+held where it is (the person reaching for the very spot the arm is leaving), the arm
+goes on ("escaping").
 """
 
 from __future__ import annotations
@@ -125,8 +128,9 @@ class Acceleration:
 class TemporalPlan:
     """What :meth:`TemporalScaler.update` decided.
 
-    ``status``: "cruise", "slowing", "stopped", "resuming" or "hard_stop" (no room to
-    slow down smoothly). ``z_stop``: the stop phase (None without a conflict).
+    ``status``: "cruise", "slowing", "stopped", "resuming", "hard_stop" (no room to
+    slow down smoothly) or "escaping" (the forecast brings the hand to where the arm
+    is, so stopping would be worse than going on). ``z_stop``: the stop phase (None without a conflict).
     ``accel_ratio``: the largest joint acceleration of the plan over its limit (> 1
     means a hard stop exceeds the limits).
     """
@@ -149,7 +153,8 @@ class TemporalScaler:
 
     def __init__(self, robot, promp, margin: float = 0.10, gamma_opt: float = 15.0, eps_start: float = 0.1,
                  eps_stop: float = 0.1, check: str = "time-indexed", safety_distance: float = 0.03,
-                 n_checks: int = 30, max_rate: float | None = None, stop_threshold: float = 2e-3):
+                 n_checks: int = 30, max_rate: float | None = None, stop_threshold: float = 2e-3,
+                 hold: float = 0.0):
         if check not in CHECKS:
             raise InputError(f"check must be one of {CHECKS}, got {check!r}")
         if not (0 < eps_start < 1 and 0 < eps_stop < 1):
@@ -167,6 +172,7 @@ class TemporalScaler:
         if not (np.isfinite(self.max_rate) and self.max_rate > 0):
             raise InputError(f"max_rate must be positive, got {max_rate}")
         self.stop_threshold = float(stop_threshold)
+        self.hold = float(hold)  # s the arm rests at the end of the motion (kept clear too)
         self.reset()
 
     # ------------------------------------------------------------- state
@@ -180,6 +186,13 @@ class TemporalScaler:
         self._table: tuple[list[float], list[float]] | None = None
         self.last_plan = TemporalPlan(self.status, None, None, 0.0)
 
+    def sync(self, phase: float, rate: float, time: float) -> None:
+        """Tell the scaler where the arm really is (when a caller integrates the phase
+        itself, e.g. under an extra speed cap); the profile is kept."""
+        self.phase = max(self.phase, float(phase))
+        self.rate = float(rate)
+        self.time = max(self.time, float(time))
+
     # -------------------------------------------------------------- plan
     def update(self, phase: float, weights, prediction: Prediction) -> TemporalPlan:
         """Replan the velocity profile from the forecast (see the module docstring)."""
@@ -188,8 +201,12 @@ class TemporalScaler:
         self.phase = max(self.phase, float(phase))  # the phase never goes backwards
         self.time = max(self.time, prediction.t0)  # the scaler's clock: when the arm is at phase
         weights = np.asarray(weights, dtype=float)
-        conflict = self.conflict_phase(self.phase, weights, prediction)
-        if conflict is None:
+        conflict, _ = self._check_path(self.phase, weights, prediction)
+        if conflict is not None and self._hand_coming(weights, prediction):
+            # the hand is coming to where the arm is: stopping here is worse than going on
+            plan = self._plan_resume(weights)
+            plan = TemporalPlan("escaping", None, None, plan.accel_ratio, conflict)
+        elif conflict is None:
             plan = self._plan_resume(weights)
         else:
             z_stop = self.stop_phase(conflict, weights)
@@ -206,8 +223,24 @@ class TemporalScaler:
 
     def conflict_phase(self, phase: float, weights, prediction: Prediction) -> float | None:
         """Start of the first unsafe window of the remaining path, None if it is clear."""
+        return self._check_path(phase, weights, prediction)[0]
+
+    def _hand_coming(self, weights, prediction: Prediction, approach: float = 0.05) -> bool:
+        """Whether the forecast brings the hand into the margin of the arm held where it
+        is, coming at least ``approach`` m closer than it is now (a hand already there
+        and staying is a reason to stop, one on its way to this very spot is not)."""
+        if prediction.n_steps == 0:
+            return False
+        q = self.promp.trajectory(weights, [self.phase])
+        caps = self.robot.capsule_clearance
+        later = caps.nearest(q, prediction.all_points(), prediction.radius, 1, False).min
+        now = caps.nearest(q, prediction.points[0], prediction.radius, 1, False).min
+        return later < self.margin and later < now - approach
+
+    def _check_path(self, phase: float, weights, prediction: Prediction) -> tuple[float | None, float]:
+        """(first unsafe window start or None, smallest slack of the remaining path)."""
         if phase >= 1.0:
-            return None
+            return None, float("inf")
         if self.check == "conservative":
             pts = prediction.all_points()
             remaining = (1.0 - phase) / self.max_rate + 1.0
@@ -216,10 +249,12 @@ class TemporalScaler:
             timing = self.max_rate
         else:
             timing = self._arrival(phase, self.time)
-        check = PathCheck(self.robot, self.promp, self.margin, phase, prediction, timing, self.n_checks)
+        check = PathCheck(self.robot, self.promp, self.margin, phase, prediction, timing, self.n_checks,
+                          hold=self.hold)
         _, _, slack = check.clearance(weights, nearest=1)
-        bad = np.flatnonzero(slack.min(axis=1) < 0.0)
-        return float(check.window[bad[0], 0]) if len(bad) else None
+        worst = slack.min(axis=1)
+        bad = np.flatnonzero(worst < 0.0)
+        return (float(check.window[bad[0], 0]) if len(bad) else None), float(worst.min())
 
     def stop_phase(self, conflict: float, weights) -> float:
         """``conflict`` backed off by ``safety_distance`` of arm motion along the path."""
@@ -342,6 +377,13 @@ class TemporalScaler:
             return self.max_rate
         a = (phase - zs[k - 1]) / max(zs[k] - zs[k - 1], 1e-15)
         return rs[k - 1] + a * (rs[k] - rs[k - 1])
+
+    def rate_at(self, phase: float, time: float) -> float:
+        """Phase velocity (1/s) at ``phase`` and ``time``: the slow-down is indexed by
+        phase, the return to speed by time (it starts from rest)."""
+        if type(self._profile) is Acceleration and phase < 1.0:
+            return float(min(self._profile.rate(time), self.max_rate))
+        return self.phase_rate(phase)
 
     def advance(self, dt: float) -> tuple[float, float, float]:
         """Move ``dt`` seconds along the profile; returns (phase, rate, d rate / dt)."""

@@ -225,12 +225,17 @@ class HumanPredictor:
         )
 
     def _residual_dwell(self, mean: float, elapsed: float, m: int, gen) -> np.ndarray:
-        """Remaining dwell times given ``elapsed`` s already spent (log-normal, conditioned)."""
+        """Remaining dwell times given ``elapsed`` s already spent (log-normal, conditioned).
+
+        A stay that has outlasted its usual length has no sharp end (the person may be
+        waiting for something): the longer it has lasted, the longer it may still last,
+        ``Exp(0.2 s + 0.5 (elapsed - mean))``."""
         s = self.params.dwell_sigma
         total = mean * np.exp(s * gen.standard_normal(4 * m) - 0.5 * s * s)
         left = total[total > elapsed][:m] - elapsed
-        if len(left) < m:  # overdue: the hand leaves soon
-            left = np.concatenate([left, gen.exponential(0.15, m - len(left))])
+        if len(left) < m:
+            scale = 0.2 + 0.5 * max(elapsed - mean, 0.0)
+            left = np.concatenate([left, gen.exponential(scale, m - len(left))])
         return left
 
     # ------------------------------------------------------------------- I/O

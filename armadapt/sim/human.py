@@ -44,6 +44,7 @@ class HumanParams:
     default_dwell: float = 0.6  # s
     dwell_sigma: float = 0.3  # log-sd of dwell times
     wait_step: float = 0.1  # s, how long a blocked person waits before looking again
+    patience: float = 8.0  # s: after waiting this long the person reaches anyway
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,7 @@ class SimulatedHuman:
         self.segments: list[Segment] = [self._dwell(0.0, first, p0)]
         self._plan: list[str] = []
         self._pending_goal: str | None = None
+        self._waited = 0.0
         self.cycles_done = 0
         self._next_sample = 0.0
         self._dropping = False
@@ -139,11 +141,38 @@ class SimulatedHuman:
                 continue
             goal = self._pending_goal or self._next_goal()
             if self.may_reach is not None and not self.may_reach(goal, last.t1):
-                self._pending_goal = goal
+                goal = self._alternative(goal, last.t1)
+            if goal is None:
                 self.segments.append(self._dwell(last.t1, last.goal, here, "wait", self.params.wait_step))
                 continue
             self._pending_goal = None
+            self._waited = 0.0
             self.segments.append(self._reach(last.t1, here, goal))
+
+    def _alternative(self, blocked: str, t: float) -> str | None:
+        """A blocked person takes another goal the task allows now (free order), or
+        waits; after ``patience`` seconds of waiting they reach anyway."""
+        for other in self._plan:
+            if other in self._free_now() and self.may_reach(other, t):
+                self._plan.remove(other)
+                self._plan.insert(0, blocked)
+                self._pending_goal = None
+                return other
+        self._pending_goal = blocked
+        self._waited += self.params.wait_step
+        if self._waited > self.params.patience:
+            return blocked
+        return None
+
+    def _free_now(self) -> set[str]:
+        """Goals of the task step the blocked goal belongs to (any order within a step)."""
+        index = sum(len(step) for step in self.task) - len(self._plan) - 1  # the blocked goal's place
+        count = 0
+        for step in self.task:
+            if index < count + len(step):
+                return set(step)
+            count += len(step)
+        return set()
 
     def segment_at(self, t: float) -> Segment:
         """The timeline segment that contains time ``t``."""

@@ -1,0 +1,53 @@
+"""A last-resort speed-and-separation monitor after ISO/TS 15066.
+
+The protective separation distance for a robot moving at speed ``v_r`` toward a
+person moving at ``v_h`` (both m/s), with reaction time ``T_r`` and stopping time
+``T_s`` (s), is (ISO/TS 15066, clause 5.5.4, with constant speeds and a linear stop)::
+
+    S_p = v_h (T_r + T_s) + v_r T_r + v_r T_s / 2 + C
+
+with ``C`` the intrusion distance (m). The robot may move at speed ``v_r`` only while
+the measured separation ``d`` is at least ``S_p``, so the allowed speed is
+
+    v_r <= (d - C - v_h (T_r + T_s)) / (T_r + T_s / 2)     (0 if negative).
+
+The monitor turns that into a cap on the phase rate from the fastest point of the arm
+per unit phase (m per unit phase, from the robot's lever arms).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import InputError
+
+
+@dataclass(frozen=True)
+class SpeedSeparationMonitor:
+    """Caps the robot's speed so that it can always stop before reaching the person."""
+
+    reaction_time: float = 0.1  # s, T_r
+    stopping_time: float = 0.3  # s, T_s
+    intrusion: float = 0.05  # m, C
+
+    def __post_init__(self):
+        for name in ("reaction_time", "stopping_time", "intrusion"):
+            value = getattr(self, name)
+            if not (value >= 0 and value < float("inf")):
+                raise InputError(f"speed-and-separation monitor: {name} must be >= 0, got {value}")
+
+    def protective_distance(self, robot_speed: float, human_speed: float) -> float:
+        """``S_p`` in m for the given speeds (m/s)."""
+        t_r, t_s = self.reaction_time, self.stopping_time
+        return human_speed * (t_r + t_s) + robot_speed * t_r + robot_speed * t_s / 2.0 + self.intrusion
+
+    def max_robot_speed(self, separation: float, human_speed: float) -> float:
+        """Largest robot speed (m/s) that keeps ``separation`` >= ``S_p``."""
+        t_r, t_s = self.reaction_time, self.stopping_time
+        spare = separation - self.intrusion - human_speed * (t_r + t_s)
+        return max(spare, 0.0) / max(t_r + t_s / 2.0, 1e-9)
+
+    def rate_cap(self, separation: float, human_speed: float, speed_per_phase: float) -> float:
+        """Largest phase rate (1/s) for a path whose fastest point moves
+        ``speed_per_phase`` m per unit phase."""
+        return self.max_robot_speed(separation, human_speed) / max(speed_per_phase, 1e-9)

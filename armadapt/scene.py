@@ -1,0 +1,230 @@
+"""Scene files: a shared workspace, the robot's task and the person's task.
+
+A scene TOML (see ``scenes/pick_place.toml``) places the stations and the robot base,
+names the robot and the ProMP files of its motions (relative to the scene file),
+sets the simulated person's parameters (task, timing, noise, dropouts, how close the
+robot may come to their goal before they wait) and the adapter's. Loading checks
+every field and says which one is wrong, in which file.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._io import data_dir
+from .errors import ArmadaptError, SceneError
+from .promp import ProMP
+
+
+@dataclass(frozen=True)
+class HumanSpec:
+    task: tuple[tuple[str, ...], ...]
+    rate: float = 100.0
+    marker_noise: float = 0.005
+    dropout: float = 0.02
+    reach_base: float = 0.55
+    reach_per_metre: float = 1.0
+    hand_radius: float = 0.06
+    pause_distance: float = 0.20
+    dwell: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class AdapterSpec:
+    margin: float = 0.10
+    replan_period: float = 0.05
+    horizon: float = 1.5
+    forecast_dt: float = 0.05
+    n_particles: int = 50
+    time_budget: float = 0.01
+    ssm: bool = True
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    control_rate: float = 100.0
+    learning_cycles: int = 10
+    shared_cycles: int = 6
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A loaded, validated scene (positions in m, times in s)."""
+
+    path: Path
+    name: str
+    description: str
+    robot: str
+    base_position: np.ndarray
+    base_yaw: float
+    stations: dict
+    motion_files: dict
+    sequence: tuple[str, ...]
+    dwell: tuple[float, ...]
+    human: HumanSpec
+    adapter: AdapterSpec
+    simulation: SimulationSpec
+
+    @classmethod
+    def load(cls, path) -> Scene:
+        """Read ``path`` (or a shipped scene name such as ``"pick_place"``)."""
+        path = Path(path)
+        if not path.exists() and path.suffix != ".toml":
+            shipped = data_dir("scenes") / f"{path}.toml"
+            if shipped.exists():
+                path = shipped
+        if not path.exists() and not path.is_absolute():
+            shipped = data_dir("scenes") / path.name
+            if shipped.exists():
+                path = shipped
+        try:
+            doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise SceneError(f"{path}: scene file not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise SceneError(f"{path}: not valid TOML ({exc})") from None
+        return _parse(path, doc)
+
+    def load_motions(self) -> list[ProMP]:
+        """The ProMPs of ``sequence``, in order."""
+        out = []
+        for name in self.sequence:
+            file = self.motion_files[name]
+            try:
+                out.append(ProMP.load(file))
+            except ArmadaptError as exc:
+                raise SceneError(f"{self.path}: robot_motions.{name}: {exc}") from None
+        return out
+
+    def to_robot_frame(self, points) -> np.ndarray:
+        """World points (..., 3) in the robot base frame."""
+        c, s = math.cos(self.base_yaw), math.sin(self.base_yaw)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return (np.asarray(points, dtype=float) - self.base_position) @ rot
+
+    def goals(self) -> dict:
+        """The stations the person's task visits, in the robot base frame."""
+        used = {g for step in self.human.task for g in step}
+        return {k: self.to_robot_frame(v) for k, v in self.stations.items() if k in used}
+
+
+_TOP = {"name", "description", "robot", "robot_base", "stations", "robot_motions", "robot_task", "human", "adapter",
+        "simulation"}
+
+
+def _parse(path: Path, doc: dict) -> Scene:
+    def fail(msg: str):
+        raise SceneError(f"{path}: {msg}")
+
+    unknown = sorted(set(doc) - _TOP)
+    if unknown:
+        fail(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(_TOP))})")
+    for key in ("robot", "stations", "robot_motions", "robot_task", "human"):
+        if key not in doc:
+            fail(f"missing [{key}]" if key != "robot" else "missing 'robot' (a shipped robot name)")
+    stations = {}
+    if not isinstance(doc["stations"], dict) or not doc["stations"]:
+        fail("[stations] must map names to [x, y, z] positions")
+    for name, value in doc["stations"].items():
+        stations[name] = _vector(value, f"stations.{name}", fail)
+    base = doc.get("robot_base", {})
+    base_position = _vector(base.get("position", [0.0, 0.0, 0.0]), "robot_base.position", fail)
+    base_yaw = _number(base.get("yaw", 0.0), "robot_base.yaw", fail)
+    motions = doc["robot_motions"]
+    if not isinstance(motions, dict) or not motions:
+        fail("[robot_motions] must map motion names to ProMP files")
+    motion_files = {}
+    for name, file in motions.items():
+        if not isinstance(file, str):
+            fail(f"robot_motions.{name} must be a file name")
+        full = (path.parent / file).resolve()
+        if not full.exists():
+            fail(f"robot_motions.{name}: ProMP file {file} not found (looked in {path.parent})")
+        motion_files[name] = full
+    task = doc["robot_task"]
+    sequence = task.get("sequence")
+    if not isinstance(sequence, list) or not sequence or not all(isinstance(s, str) for s in sequence):
+        fail("robot_task.sequence must be a list of motion names")
+    for name in sequence:
+        if name not in motion_files:
+            fail(f"robot_task.sequence: unknown motion {name!r} (motions: {', '.join(motion_files)})")
+    dwell = task.get("dwell", [0.0] * len(sequence))
+    if not isinstance(dwell, list) or len(dwell) != len(sequence):
+        fail(f"robot_task.dwell must list one dwell time per motion ({len(sequence)})")
+    dwell = tuple(_number(d, "robot_task.dwell", fail, minimum=0.0) for d in dwell)
+    human = _human(doc["human"], stations, fail)
+    adapter = _section(doc.get("adapter", {}), AdapterSpec, "adapter", fail)
+    simulation = _section(doc.get("simulation", {}), SimulationSpec, "simulation", fail)
+    robot = doc["robot"]
+    if not isinstance(robot, str):
+        fail("robot must be a shipped robot name (e.g. 'panda') or a robot TOML path")
+    return Scene(path, str(doc.get("name", path.stem)), str(doc.get("description", "")), robot, base_position,
+                 base_yaw, stations, motion_files, tuple(sequence), dwell, human, adapter, simulation)
+
+
+def _human(doc, stations, fail) -> HumanSpec:
+    if not isinstance(doc, dict):
+        fail("[human] must be a table")
+    task = doc.get("task")
+    if not isinstance(task, list) or not task or not all(isinstance(step, list) and step for step in task):
+        fail("human.task must be a list of steps, each a non-empty list of station names")
+    for step in task:
+        for goal in step:
+            if goal not in stations:
+                fail(f"human.task: unknown station {goal!r} (stations: {', '.join(stations)})")
+    dwell = doc.get("dwell", {})
+    if not isinstance(dwell, dict):
+        fail("[human.dwell] must map station names to mean dwell times")
+    for goal, value in dwell.items():
+        if goal not in stations:
+            fail(f"human.dwell: unknown station {goal!r}")
+        _number(value, f"human.dwell.{goal}", fail, minimum=0.0)
+    rest = {k: v for k, v in doc.items() if k not in ("task", "dwell")}
+    spec = _section(rest, HumanSpec, "human", fail, extra={"task": tuple(tuple(s) for s in task),
+                                                            "dwell": {k: float(v) for k, v in dwell.items()}})
+    if not 0.0 <= spec.dropout < 1.0:
+        fail(f"human.dropout must be in [0, 1), got {spec.dropout}")
+    return spec
+
+
+def _section(doc, cls, name, fail, extra=None):
+    if not isinstance(doc, dict):
+        fail(f"[{name}] must be a table")
+    fields = {f.name: f for f in cls.__dataclass_fields__.values()}
+    values = dict(extra or {})
+    for key, value in doc.items():
+        if key not in fields or key in values:
+            known = ", ".join(k for k in fields if k not in (extra or {}))
+            fail(f"{name}.{key}: unknown key (known: {known})")
+        default = fields[key].default
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                fail(f"{name}.{key} must be true or false, got {value!r}")
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                fail(f"{name}.{key} must be a whole number >= 0, got {value!r}")
+        else:
+            value = _number(value, f"{name}.{key}", fail, minimum=0.0)
+            if value <= 0 and key not in ("dropout", "marker_noise"):
+                fail(f"{name}.{key} must be positive, got {value}")
+        values[key] = value
+    return cls(**values)
+
+
+def _number(value, name, fail, minimum=None) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        fail(f"{name} must be a finite number, got {value!r}")
+    if minimum is not None and value < minimum:
+        fail(f"{name} must be >= {minimum}, got {value}")
+    return float(value)
+
+
+def _vector(value, name, fail) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != 3:
+        fail(f"{name} must be [x, y, z] in metres, got {value!r}")
+    return np.array([_number(v, name, fail) for v in value])

@@ -1,0 +1,203 @@
+"""Simulating the paper's shared-workspace study: ``simulate(scene, mode, seed)``.
+
+First the robot-free phase (the paper's first mode): the simulated person does the
+task ``learning_cycles`` times while a :class:`~armadapt.HumanPredictor` learns the
+goals, dwell times and transitions. Then the shared phase at the control rate: the
+person works on (a new stretch of their day: same habits, new randomness), the
+:class:`~armadapt.Adapter` drives the robot through its task, the robot tracks the
+commands exactly, and the person waits whenever the robot is within
+``pause_distance`` of the goal they are about to reach for. Everything is recorded
+into a :class:`~armadapt.sim.run.Run` with its metrics.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from .. import __version__
+from ..adapter import Adapter
+from ..adapt.ssm import SpeedSeparationMonitor
+from ..errors import InputError
+from ..human.predictor import HumanPredictor
+from ..robot import Robot
+from ..scene import Scene
+from .human import HumanParams, SimulatedHuman
+from .metrics import run_metrics
+from .run import FORMAT_NAME, FORMAT_VERSION, Run
+
+MODES = ("none", "spatial", "temporal", "hybrid")
+PREDICTION_STEPS = slice(None, None, 2)  # every 2nd forecast step is recorded
+PREDICTION_PARTICLES = 25  # and the first 25 particles
+NEAR = 0.3  # m: closer than this (capsules), separations are measured on the meshes
+
+
+@functools.lru_cache(maxsize=8)
+def _robot(name: str) -> Robot:
+    return Robot.load(name)
+
+
+def human_params(scene: Scene) -> HumanParams:
+    h = scene.human
+    return HumanParams(rate=h.rate, marker_noise=h.marker_noise, dropout=h.dropout, reach_base=h.reach_base,
+                       reach_per_metre=h.reach_per_metre, dwell=dict(h.dwell))
+
+
+@functools.lru_cache(maxsize=32)
+def _learned(scene_path: str, seed: int) -> dict:
+    scene = Scene.load(scene_path)
+    return learn_human(scene, seed).to_dict()
+
+
+def learn_human(scene: Scene, seed: int) -> HumanPredictor:
+    """The robot-free phase: the person does the task ``learning_cycles`` times."""
+    human = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=seed)
+    predictor = HumanPredictor(seed=seed)
+    dt = 1.0 / scene.simulation.control_rate
+    k = 0
+    while human.cycles_done < scene.simulation.learning_cycles:
+        t = k * dt
+        predictor.observe(t, human.observe(t))
+        k += 1
+    return predictor
+
+
+def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int | None = None,
+             threaded: bool = False, max_time: float = 300.0) -> Run:
+    """Run the scene in ``mode``; see the module docstring."""
+    if mode not in MODES:
+        raise InputError(f"mode must be one of {MODES}, got {mode!r}")
+    scene = scene if isinstance(scene, Scene) else Scene.load(scene)
+    cycles = scene.simulation.shared_cycles if shared_cycles is None else int(shared_cycles)
+    robot = _robot(scene.robot)
+    mesh = robot.with_collision("mesh")
+    motions = scene.load_motions()
+    predictor = HumanPredictor.from_dict(_learned(str(scene.path), int(seed)), seed=seed)
+    spec = scene.adapter
+    adapter = Adapter(robot, motions, predictor, mode, dwell=scene.dwell, margin=spec.margin,
+                      replan_period=spec.replan_period, horizon=spec.horizon, forecast_dt=spec.forecast_dt,
+                      n_particles=spec.n_particles, deformer_options={"time_budget": spec.time_budget},
+                      ssm=SpeedSeparationMonitor() if spec.ssm else None, threaded=threaded,
+                      prediction_seed=seed)
+    goals = scene.goals()
+    state = {"q": motions[0].mean([0.0])[0]}
+
+    def may_reach(goal: str, t: float) -> bool:
+        clr = robot.capsule_clearance.nearest(state["q"][None], goals[goal][None], 0.0, 1, False)
+        return clr.min >= scene.human.pause_distance
+
+    human = SimulatedHuman(goals, scene.human.task, human_params(scene), rng=seed + 1_000_003,
+                           may_reach=may_reach)
+    rec = _Recorder(robot.nq, motions[0].n_weights)
+    dt = 1.0 / scene.simulation.control_rate
+    adapter.start(0.0, state["q"])
+    try:
+        k = 0
+        while human.cycles_done <= cycles and k * dt < max_time:
+            t = (k + 1) * dt
+            obs = human.observe(t)
+            cmd = adapter.step(t, obs)
+            state["q"] = cmd.q
+            true_hand = human.position(t)
+            rec.tick(t, cmd, true_hand, obs, _separation(robot, mesh, cmd.q, true_hand, scene.human.hand_radius))
+            if adapter.last_prediction is not None and adapter.last_prediction.t0 == t:
+                rec.replan(adapter.last_prediction, adapter.weights, adapter.motion)
+            k += 1
+    finally:
+        adapter.close()
+    arrays = rec.arrays(predictor.goals)
+    deviation_rms, deviation_ee = _deviation(robot, motions, arrays)
+    t_end = arrays["t"][-1]
+    waits = sum(min(s.t1, t_end) - s.t0 for s in human.segments if s.kind == "wait" and s.t0 < t_end)
+    metrics = run_metrics(arrays["t"], arrays["qd"], arrays["separation"], arrays["hand"], spec.margin,
+                          adapter.completed, waits, min(human.cycles_done, cycles), adapter.replan_times,
+                          spec.replan_period, deviation_rms, deviation_ee)
+    header = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "armadapt_version": __version__,
+        "scene": str(scene.path),
+        "scene_name": scene.name,
+        "mode": mode,
+        "seed": int(seed),
+        "robot": scene.robot,
+        "motion_files": [str(scene.motion_files[name]) for name in scene.sequence],
+        "margin": spec.margin,
+        "hand_radius": scene.human.hand_radius,
+        "forecast_radius": float(predictor.params.hand_radius),
+        "status_names": rec.status_names,
+        "stations": {k: v.tolist() for k, v in scene.stations.items()},
+        "metrics": metrics,
+    }
+    return Run(header, arrays)
+
+
+def _separation(robot, mesh, q, hand, radius) -> float:
+    """Smallest distance of any link to the hand sphere: meshes when near, else capsules
+    (a lower bound that is already farther than ``NEAR``)."""
+    near = robot.capsule_clearance.nearest(q[None], hand[None], radius, 1, False).min
+    if near > NEAR:
+        return float(near)
+    return float(mesh.clearance(q, hand[None], radius).min)
+
+
+def _deviation(robot, motions, arrays) -> tuple[float, float]:
+    """RMS joint deviation from each motion's mean at the same phase (moving samples),
+    and the largest tool-position deviation."""
+    moving = np.max(np.abs(arrays["qd"]), axis=1) > 1e-3
+    if not np.any(moving):
+        return 0.0, 0.0
+    q, phase, motion = arrays["q"][moving], arrays["phase"][moving], arrays["motion"][moving]
+    mean = np.array([motions[m].mean([z])[0] for m, z in zip(motion, phase, strict=True)])
+    rms = float(np.sqrt(np.mean((q - mean) ** 2)))
+    pick = np.linspace(0, len(q) - 1, min(len(q), 200)).astype(int)
+    ee = np.linalg.norm(robot.tool_position(q[pick]) - robot.tool_position(mean[pick]), axis=1)
+    return rms, float(ee.max())
+
+
+class _Recorder:
+    """Collects the time series and the replans of a run."""
+
+    def __init__(self, nq: int, n_weights: int):
+        self.rows: dict[str, list] = {k: [] for k in ("t", "q", "qd", "phase", "motion", "status", "hand",
+                                                       "hand_obs", "separation")}
+        self.replans: dict[str, list] = {k: [] for k in ("replan_t", "prediction_points", "plan_weights",
+                                                          "plan_motion")}
+        self.status_names: list[str] = []
+        self.nq, self.n_weights = nq, n_weights
+
+    def tick(self, t, cmd, hand, obs, separation) -> None:
+        word = cmd.status.split(";")[0]
+        if word not in self.status_names:
+            self.status_names.append(word)
+        r = self.rows
+        r["t"].append(t)
+        r["q"].append(cmd.q)
+        r["qd"].append(cmd.qd)
+        r["phase"].append(cmd.phase)
+        r["motion"].append(cmd.motion)
+        r["status"].append(self.status_names.index(word))
+        r["hand"].append(hand)
+        r["hand_obs"].append(obs)
+        r["separation"].append(separation)
+
+    def replan(self, prediction, weights, motion) -> None:
+        pts = prediction.points[PREDICTION_STEPS, :PREDICTION_PARTICLES]
+        self.replans["replan_t"].append(prediction.t0)
+        self.replans["prediction_points"].append(pts.astype(np.float32))
+        self.replans["plan_weights"].append(np.asarray(weights, dtype=float))
+        self.replans["plan_motion"].append(motion)
+
+    def arrays(self, goals) -> dict:
+        out = {k: np.array(v) for k, v in self.rows.items()}
+        out["motion"] = out["motion"].astype(np.int16)
+        out["status"] = out["status"].astype(np.int16)
+        for k, v in self.replans.items():
+            out[k] = np.array(v)
+        if not len(out["replan_t"]):
+            out["prediction_points"] = np.zeros((0, 0, 0, 3), dtype=np.float32)
+            out["plan_weights"] = np.zeros((0, self.n_weights))
+            out["plan_motion"] = np.zeros(0, dtype=np.int16)
+        out["goals"] = np.asarray(goals, dtype=float).reshape(-1, 3)
+        return out
