@@ -7,6 +7,9 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+from .adapt.spatial import Deformation, SpatialDeformer
+from .adapt.temporal import TemporalScaler
+from .adapter import Adapter, Command
 from .basis import RBFBasis
 from .clearance import Clearance, TrajectoryClearance
 from .demos import Demo, load_demos
@@ -17,7 +20,12 @@ from .promp import ProMP
 from .robot import Robot
 
 __all__ = [
+    "Adapter",
     "ArmadaptError",
+    "Command",
+    "Deformation",
+    "SpatialDeformer",
+    "TemporalScaler",
     "Clearance",
     "Demo",
     "HumanPredictor",

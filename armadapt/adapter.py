@@ -186,7 +186,7 @@ class Adapter:
             self.next_replan = max(self.next_replan + self.replan_period, t)
         rate_before = self.rate
         desired, status = self._desired_rate(reasons)
-        self._advance(desired, dt, status)
+        self._advance(desired, dt, smooth="hand lost" in reasons)
         rate_dot = (self.rate - rate_before) / dt if dt > 0 else 0.0
         if self.phase >= 1.0:
             return self._finish_motion(t)
@@ -228,8 +228,8 @@ class Adapter:
 
     # ------------------------------------------------------------- replan
     def _replan(self, reasons: list) -> None:
-        if self.mode == "none":
-            return
+        if self.mode == "none" or not self.predictor.filter.initialized:
+            return  # nothing to adapt to yet (a hand never seen also stops the arm: hand lost)
         start = _time.perf_counter()
         pred = self.predictor.predict(self.horizon, self.forecast_dt, self.n_particles, self.prediction_rng)
         self.last_prediction = pred
@@ -345,13 +345,16 @@ class Adapter:
         dq = np.abs(self.motions[self.motion].trajectory(self.weights, [self.phase], 1)[0])
         return float(np.min(self.robot.acceleration_limit / np.maximum(dq, 1e-12)))
 
-    def _advance(self, desired: float, dt: float, status: str) -> None:
+    def _advance(self, desired: float, dt: float, smooth: bool = False) -> None:
         """Move the phase over ``dt`` toward ``desired``: speeding up within the joint
-        acceleration limits, slowing down as fast as asked (a stop is a stop)."""
+        acceleration limits; slowing down as fast as asked (a stop for the hand is a
+        stop), or within the limits too when ``smooth`` (a lost hand: slow to a stop)."""
         if dt <= 0:
             return
         a_z = self._phase_accel()
         new = min(desired, self.rate + a_z * dt)
+        if smooth:
+            new = max(new, self.rate - a_z * dt)
         new = max(new, 0.0)
         self.phase = min(self.phase + 0.5 * (self.rate + new) * dt, 1.0)
         self.rate = new
@@ -397,6 +400,8 @@ class _Worker:
 
     def take(self, request_id: int, block: bool) -> _Result | None:
         """The result of request ``request_id`` (the one made at the previous tick)."""
+        if request_id < 1:
+            return None  # nothing was asked yet
         with self.cond:
             if block:
                 while self.running and (self.result is None or self.result.request.id < request_id):

@@ -24,6 +24,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def _non_negative_float(text: str) -> float:
     try:
         value = float(text)
@@ -50,9 +60,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--topic", help="JointState topic of ROS bags with several")
     p.set_defaults(func=_cmd_teach)
 
+    p = sub.add_parser("simulate", help="simulate a scene in one mode and write a run file")
+    p.add_argument("scene", metavar="SCENE.toml", help="scene file (or a shipped scene name: pick_place)")
+    p.add_argument("--mode", default="spatial", choices=("none", "spatial", "temporal", "hybrid"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cycles", type=_positive_count, default=None, help="shared task cycles (default: the scene's)")
+    p.add_argument("-o", "--output", required=True, metavar="RUN.npz")
+    p.set_defaults(func=_cmd_simulate)
+
     p = sub.add_parser("demo", help="the main job: every mode on the default scene, metrics, plots, replays")
     p.add_argument("-o", "--output", default="armadapt-demo", help="report folder (default armadapt-demo)")
-    p.add_argument("--seeds", type=int, default=None, help="seeds per mode")
+    p.add_argument("--seeds", type=_positive_count, default=5, help="seeds per mode (default 5)")
+    p.add_argument("--scene", default="pick_place", help="scene file or shipped scene name (default pick_place)")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("bench", help="the benchmarks behind BENCHMARKS.md")
@@ -75,10 +94,26 @@ def _cmd_teach(args) -> int:
     return 0
 
 
-def _cmd_demo(args) -> int:
-    print("armadapt demo: not built yet. The simulation of the shared-workspace study lands with the "
-          "adapter/simulation issue; until then try 'armadapt teach' and 'armadapt bench'.")
+def _cmd_simulate(args) -> int:
+    from ._io import check_writable_target
+    from .sim.runner import simulate
+
+    check_writable_target(args.output, "run file")
+    run = simulate(args.scene, args.mode, args.seed, shared_cycles=args.cycles)
+    run.save(args.output)
+    m = run.metrics
+    print(f"{args.mode} (seed {args.seed}): {m['duration']:.1f} s, {m['robot_motions']} robot motions, "
+          f"{m['assemblies']} assemblies, min separation {m['min_separation']:.3f} m, "
+          f"{m['time_in_margin']:.2f} s inside the margin, {m['contacts']} contacts, "
+          f"replan p99 {1e3 * m['replan_p99']:.1f} ms")
+    print(f"run written to {args.output}")
     return 0
+
+
+def _cmd_demo(args) -> int:
+    from .sim.demo import run_demo
+
+    return run_demo(args.output, seeds=args.seeds, scene=args.scene)
 
 
 def _cmd_bench(args) -> int:

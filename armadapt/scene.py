@@ -206,8 +206,9 @@ def _section(doc, cls, name, fail, extra=None):
             if not isinstance(value, bool):
                 fail(f"{name}.{key} must be true or false, got {value!r}")
         elif isinstance(default, int):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                fail(f"{name}.{key} must be a whole number >= 0, got {value!r}")
+            least = 0 if key == "learning_cycles" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                fail(f"{name}.{key} must be a whole number >= {least}, got {value!r}")
         else:
             value = _number(value, f"{name}.{key}", fail, minimum=0.0)
             if value <= 0 and key not in ("dropout", "marker_noise"):

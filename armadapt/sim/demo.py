@@ -1,0 +1,125 @@
+"""``armadapt demo``: every mode on the default scene for several seeds, a table, a
+figure and the run files (and the HTML replays) in a report folder."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .._io import write_text_atomic
+from ..errors import ArmadaptError
+from ..scene import Scene
+from .runner import MODES, simulate
+
+TABLE = (
+    ("min_separation", "min sep [m]", "{:.3f}"),
+    ("time_in_margin", "in margin [s]", "{:.2f}"),
+    ("contacts", "contacts", "{:.1f}"),
+    ("robot_motions", "motions", "{:.1f}"),
+    ("robot_idle", "robot idle [s]", "{:.1f}"),
+    ("human_idle", "human idle [s]", "{:.1f}"),
+    ("path_per_assembly", "path/assembly [m]", "{:.2f}"),
+    ("deviation_ee_max", "max tool dev [m]", "{:.3f}"),
+    ("replan_p99", "replan p99 [ms]", "{:.1f}"),
+)
+
+
+def _one(args) -> tuple[str, int, dict, np.ndarray, str]:
+    scene_path, mode, seed, out_dir = args
+    run = simulate(scene_path, mode, seed)
+    path = Path(out_dir) / "runs" / f"{mode}_seed{seed}.npz"
+    run.save(path)
+    return mode, seed, run.metrics, run["separation"].astype(np.float32), str(path)
+
+
+def run_study(scene_path, out_dir, seeds: int = 5, modes=MODES, workers: int | None = None, progress=None) -> dict:
+    """Simulate ``modes`` x ``seeds`` in parallel; returns {mode: [(seed, metrics, separation, run path)]}."""
+    out_dir = Path(out_dir)
+    (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    jobs = [(str(scene_path), mode, seed, str(out_dir)) for seed in range(seeds) for mode in modes]
+    workers = workers or max(1, min(os.cpu_count() or 1, 4))
+    results: dict = {mode: [] for mode in modes}
+    with ProcessPoolExecutor(workers) as pool:
+        for mode, seed, metrics, separation, path in pool.map(_one, jobs):
+            results[mode].append((seed, metrics, separation, path))
+            if progress is not None:
+                progress(mode, seed)
+    return results
+
+
+def summary_table(results: dict) -> str:
+    """The metrics table: mean +- std over seeds per mode (plain text)."""
+    header = ["mode"] + [label for _, label, _ in TABLE]
+    rows = [header]
+    for mode, runs in results.items():
+        row = [mode]
+        for key, _, fmt in TABLE:
+            values = np.array([m[key] for _, m, _, _ in runs], dtype=float)
+            if key == "replan_p99":
+                values = values * 1e3
+            row.append(f"{fmt.format(values.mean())} +- {fmt.format(values.std())}")
+        rows.append(row)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
+             for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def run_demo(output="armadapt-demo", seeds: int | None = None, scene="pick_place", html: bool = True) -> int:
+    """The main job (see the module docstring); prints a table, writes the report."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..viz.plots import study_figure
+
+    scene = Scene.load(scene)
+    seeds = 5 if seeds is None else int(seeds)
+    if seeds < 1:
+        raise ArmadaptError(f"--seeds must be at least 1, got {seeds}")
+    out = Path(output)
+    if out.exists() and not out.is_dir():
+        raise ArmadaptError(f"{out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    total = seeds * len(MODES)
+    print(f"armadapt demo: scene {scene.name!r}, modes {', '.join(MODES)}, {seeds} seeds each "
+          f"({scene.simulation.learning_cycles} robot-free task cycles to learn from, then "
+          f"{scene.simulation.shared_cycles} shared ones)")
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar:
+        task = bar.add_task("simulating", total=total)
+        results = run_study(scene.path, out, seeds, progress=lambda mode, seed: bar.advance(task))
+    table = summary_table(results)
+    print(table)
+    metrics = {mode: [{"seed": s, **m, "run": p} for s, m, _, p in runs] for mode, runs in results.items()}
+    write_text_atomic(out / "metrics.json", json.dumps({"scene": str(scene.path), "seeds": seeds,
+                                                         "runs": metrics}, indent=1), "metrics file")
+    write_text_atomic(out / "table.txt", table + "\n", "table")
+    figure = study_figure({m: [r[1] for r in runs] for m, runs in results.items()},
+                          {m: np.concatenate([r[2] for r in runs]) for m, runs in results.items()},
+                          scene.adapter.margin)
+    (out / "study.png").write_bytes(figure)
+    written = [out / "metrics.json", out / "table.txt", out / "study.png", out / "runs"]
+    if html:
+        written += _replays(out, results)
+    print(f"report written to {out}/ in {time.perf_counter() - start:.0f} s: " + ", ".join(
+        p.name + ("/" if p.is_dir() else "") for p in written))
+    return 0
+
+
+def _replays(out: Path, results: dict) -> list[Path]:
+    """One HTML replay per mode (the first seed), if the playback module is there."""
+    try:
+        from ..viz.replay import write_html
+    except ImportError:  # playback lands with its own issue
+        return []
+    folder = out / "replays"
+    folder.mkdir(exist_ok=True)
+    for mode, runs in results.items():
+        seed, _, _, path = runs[0]
+        write_html(path, folder / f"{mode}_seed{seed}.html")
+    return [folder]

@@ -1,0 +1,116 @@
+"""The online loop: limits, continuity, a lost hand, threads."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import armadapt as aa
+from armadapt.scene import Scene
+from armadapt.sim.human import SimulatedHuman
+from armadapt.sim.runner import human_params
+
+DT = 0.01
+
+
+@pytest.fixture(scope="module")
+def motions():
+    return Scene.load("pick_place").load_motions()
+
+
+def _run(adapter, hands, t0=0.0):
+    cmds = []
+    for k, hand in enumerate(hands):
+        cmds.append(adapter.step(t0 + (k + 1) * DT, hand))
+    return cmds
+
+
+points = st.tuples(st.floats(-0.2, 1.2), st.floats(-0.8, 0.8), st.floats(-0.1, 1.0))
+hand_streams = st.lists(st.one_of(points, st.just((np.nan, np.nan, np.nan))), min_size=20, max_size=80)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                  HealthCheck.too_slow])
+@given(mode=st.sampled_from(["none", "spatial", "temporal", "hybrid"]), hands=hand_streams,
+       start=st.sampled_from([0.0, 2.9, 3.2]))  # start, near the end, in the dwell
+def test_commands_stay_within_limits_under_any_hand_stream(panda, motions, mode, hands, start):
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), mode, dwell=0.3)
+    # skip into the motion sequence so that switches and dwells are exercised too
+    for k in range(int(start / DT)):
+        adapter.step((k + 1) * DT, [2.0, 2.0, 2.0])
+    cmds = _run(adapter, [np.array(h) for h in hands], t0=int(start / DT) * DT)
+    for cmd in cmds:
+        assert np.all(cmd.q >= panda.lower) and np.all(cmd.q <= panda.upper)
+        assert np.all(np.abs(cmd.qd) <= panda.velocity_limit)
+        assert 0.0 <= cmd.phase <= 1.0 and cmd.rate >= 0.0
+        assert np.all(np.isfinite(cmd.qdd))
+    adapter.close()
+
+
+def _human_stream(seconds, seed=0):
+    scene = Scene.load("pick_place")
+    human = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=seed)
+    times = DT * np.arange(1, int(seconds / DT) + 1)
+    return np.array([human.observe(t) for t in times])
+
+
+@pytest.mark.parametrize("mode", ["spatial", "temporal", "hybrid"])
+def test_motion_is_continuous_across_replans_and_motion_switches(panda, motions, mode):
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), mode, dwell=[0.5, 0.3])
+    cmds = _run(adapter, _human_stream(16.0))
+    q = np.array([c.q for c in cmds])
+    steps = np.abs(np.diff(q, axis=0))
+    assert np.all(steps <= panda.velocity_limit * DT * 1.01 + 1e-9)  # no jumps, ever
+    switches = [k for k in range(1, len(cmds)) if cmds[k].motion != cmds[k - 1].motion]
+    assert switches, "the run must pass from one motion to the next"
+    for k in switches:
+        assert np.abs(q[k] - q[k - 1]).max() < 1e-3
+    for a, b in zip(cmds, cmds[1:]):  # the phase never goes back within a motion
+        if a.motion == b.motion:
+            assert b.phase >= a.phase
+
+
+def test_a_lost_hand_slows_the_robot_to_a_stop(panda, motions):
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial")
+    far = [np.array([1.5, 0.0, 0.3])] * 80
+    lost = [np.full(3, np.nan)] * 200
+    cmds = _run(adapter, far + lost)
+    rates = np.array([c.rate for c in cmds])
+    assert rates[79] > 0.2  # moving while the hand is seen
+    k_lost = 80 + int(0.3 / DT)  # the timeout
+    assert rates[-1] == 0.0 and cmds[-1].status.startswith("stopped") and "hand lost" in cmds[-1].status
+    assert np.all(np.diff(rates[k_lost:]) <= 1e-12)  # slowing, not jumping back up
+    # a gentle stop: no joint acceleration beyond the limits on the way
+    qd = np.array([c.qd for c in cmds[k_lost - 5:]])
+    assert np.all(np.abs(np.diff(qd, axis=0)) / DT <= panda.acceleration_limit * 1.05)
+    more = _run(adapter, [np.array([1.5, 0.0, 0.3])] * 150, t0=len(cmds) * DT)
+    assert more[-1].rate > 0.0  # and goes on when the hand is back
+
+
+def test_threaded_mode_gives_the_same_commands_as_synchronous(panda, motions):
+    hands = _human_stream(4.0, seed=3)
+    options = {"time_budget": 10.0, "max_iterations": 6}  # iteration-bound: deterministic
+    runs = []
+    for threaded in (False, True):
+        adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid", deformer_options=options,
+                             threaded=threaded, block_on_handover=True)
+        runs.append(_run(adapter, hands))
+        adapter.close()
+    sync, thread = runs
+    assert any(c.status.split(";")[0] != "executing" for c in sync)  # something was adapted
+    for a, b in zip(sync, thread, strict=True):  # equal up to floating-point round-off
+        assert np.allclose(a.q, b.q, rtol=0, atol=1e-12) and a.status == b.status
+        assert a.phase == pytest.approx(b.phase, abs=1e-12)
+
+
+def test_bad_steps(panda, motions):
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial")
+    adapter.step(0.01, [1.0, 0.0, 0.3])
+    with pytest.raises(aa.ArmadaptError):
+        adapter.step(0.01, [1.0, 0.0, 0.3])
+    with pytest.raises(aa.ArmadaptError):
+        adapter.step(0.02, [1.0, 0.0])
+    with pytest.raises(aa.ArmadaptError):
+        aa.Adapter(panda, motions, aa.HumanPredictor(), "dancing")
+    with pytest.raises(aa.ArmadaptError):
+        aa.Adapter(panda, motions, aa.HumanPredictor(), "none", dwell=[1.0])

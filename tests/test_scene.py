@@ -1,0 +1,100 @@
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import armadapt as aa
+from armadapt._io import data_dir
+from armadapt.errors import SceneError
+from armadapt.scene import Scene
+
+
+def test_shipped_scene():
+    scene = Scene.load("pick_place")
+    assert scene.robot == "panda" and scene.sequence == ("F_to_E", "E_to_F")
+    assert set(scene.goals()) == {"B", "C", "D", "E"}
+    assert np.allclose(scene.goals()["E"], [0.62, 0.28, 0.10])
+    motions = scene.load_motions()
+    assert all(isinstance(m, aa.ProMP) for m in motions) and scene.dwell == (1.0, 0.8)
+    assert scene.human.dwell["B"] == 1.5 and scene.adapter.margin == 0.10
+    assert Scene.load(SCENES / "pick_place.toml").name == "pick_place"
+
+
+def test_base_pose_moves_world_points_into_the_robot_frame(tmp_path):
+    path = _copy(tmp_path)
+    text = path.read_text().replace("position = [0.0, 0.0, 0.0]", "position = [1.0, 2.0, 0.0]").replace(
+        "yaw = 0.0 ", "yaw = 1.5707963267948966 ")
+    path.write_text(text)
+    scene = Scene.load(path)
+    assert np.allclose(scene.to_robot_frame([1.0, 3.0, 0.5]), [1.0, 0.0, 0.5])
+
+
+SCENES = data_dir("scenes")
+
+
+def _copy(tmp_path):
+    shutil.copytree(SCENES / "pick_place", tmp_path / "pick_place", dirs_exist_ok=True)
+    path = tmp_path / "scene.toml"
+    shutil.copy(SCENES / "pick_place.toml", path)
+    return path
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ('robot = "panda"', 'robut = "panda"', "unknown key 'robut'"),
+        ("E = [0.62, 0.28, 0.10]       # the box", "E = [0.62, 0.28]       # the box", "stations.E must be"),
+        ('task = [["D", "E"], ["B"], ["C"]]', 'task = [["D", "X"], ["B"], ["C"]]', "unknown station 'X'"),
+        ('sequence = ["F_to_E", "E_to_F"]', 'sequence = ["F_to_E", "E_to_G"]', "unknown motion 'E_to_G'"),
+        ("dwell = [1.0, 0.8]", "dwell = [1.0]", "one dwell time per motion"),
+        ('F_to_E = "pick_place/F_to_E.promp.json"', 'F_to_E = "nope.json"', "ProMP file nope.json not found"),
+        ("margin = 0.10", "margin = -0.10", "adapter.margin must be >= 0.0"),
+        ("n_particles = 50", "n_particles = 50.5", "adapter.n_particles must be a whole number"),
+        ("n_particles = 50", "n_particles = 0", "adapter.n_particles must be a whole number >= 1"),
+        ("ssm = true", "ssm = 1", "adapter.ssm must be true or false"),
+        ("dropout = 0.02", "dropout = 1.5", "human.dropout must be in [0, 1)"),
+        ("shared_cycles = 6", "shared_cycles = 6\nwarp = 9", "simulation.warp: unknown key"),
+    ],
+)
+def test_scene_errors_name_file_and_field(tmp_path, old, new, message):
+    path = _copy(tmp_path)
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new))
+    with pytest.raises(SceneError, match=message.replace("[", r"\[").replace("(", r"\(").replace(")", r"\)")) as info:
+        Scene.load(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(SceneError, match="scene file not found"):
+        Scene.load(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = [")
+    with pytest.raises(SceneError, match="not valid TOML"):
+        Scene.load(bad)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(key=st.sampled_from(["margin", "replan_period", "horizon", "n_particles", "time_budget", "rate",
+                            "pause_distance", "learning_cycles", "control_rate"]),
+       value=st.one_of(st.integers(-5, 5), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=3),
+                       st.booleans()))
+def test_any_broken_number_is_a_scene_error(tmp_path, key, value):
+    path = _copy(tmp_path)
+    lines = path.read_text().splitlines()
+    literal = {True: "true", False: "false"}.get(value, None) if isinstance(value, bool) else None
+    if literal is None:
+        literal = repr(value) if not isinstance(value, str) else '"' + value.replace('"', "").replace("\\", "") + '"'
+        literal = {"nan": "nan", "inf": "inf", "-inf": "-inf"}.get(literal, literal)
+    out = [f"{key} = {literal}" if line.split("=")[0].strip() == key else line for line in lines]
+    path.write_text("\n".join(out) + "\n")
+    try:
+        scene = Scene.load(path)
+    except SceneError as exc:
+        assert str(path) in str(exc)
+    else:
+        spec = {**vars(scene.adapter), **vars(scene.human), **vars(scene.simulation)}
+        assert spec[key] == value and (value > 0 or (key == "learning_cycles" and value == 0))

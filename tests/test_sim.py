@@ -1,0 +1,68 @@
+"""The simulated study on the default scene: what the paper found, and safety."""
+
+import numpy as np
+import pytest
+
+from armadapt.cli import main
+from armadapt.sim.run import Run
+from armadapt.sim.runner import MODES, simulate
+
+SEEDS = (0, 1, 2)  # the demo runs more; these three keep the suite short
+
+
+@pytest.fixture(scope="module")
+def study():
+    return {mode: [simulate("pick_place", mode, seed) for seed in SEEDS] for mode in MODES}
+
+
+def test_without_adaptation_the_arm_comes_inside_the_margin(study):
+    inside = [r.metrics["time_in_margin"] > 0 for r in study["none"]]
+    assert sum(inside) >= 2  # most runs: the scene really puts the arm in the person's way
+
+
+@pytest.mark.parametrize("mode", ["spatial", "temporal", "hybrid"])
+def test_adaptive_modes_have_no_contacts_and_far_less_time_in_margin(study, mode):
+    assert all(r.metrics["contacts"] == 0 for r in study[mode])
+    none = sum(r.metrics["time_in_margin"] for r in study["none"])
+    ours = sum(r.metrics["time_in_margin"] for r in study[mode])
+    assert ours <= 0.25 * none
+
+
+def test_temporal_scaling_finishes_fewer_motions_than_spatial_deformation(study):
+    temporal = sum(r.metrics["robot_motions"] for r in study["temporal"])
+    spatial = sum(r.metrics["robot_motions"] for r in study["spatial"])
+    assert temporal < spatial
+
+
+def test_every_replan_p99_stays_inside_its_period(study):
+    for mode in ("spatial", "temporal", "hybrid"):
+        for run in study[mode]:
+            assert 0 < run.metrics["replan_p99"] < 0.05
+            assert run.metrics["replans"] > 100
+
+
+def test_run_files_round_trip(study, tmp_path):
+    run = study["hybrid"][0]
+    path = run.save(tmp_path / "run.npz")
+    back = Run.load(path)
+    assert back.metrics == run.metrics and back.mode == "hybrid"
+    for name in ("t", "q", "separation", "prediction_points", "plan_weights"):
+        assert np.array_equal(back[name], run[name])
+    assert back["prediction_points"].shape[1:] == (15, 25, 3)  # every 2nd of 30 steps, 25 particles
+    assert set(back.metrics) >= {"min_separation", "time_in_margin", "contacts", "robot_motions", "robot_idle",
+                                 "human_idle", "replan_median", "replan_p99"}
+
+
+def test_simulate_command(tmp_path, capsys):
+    out = tmp_path / "run.npz"
+    assert main(["simulate", "pick_place", "--mode", "temporal", "--seed", "4", "--cycles", "1", "-o",
+                 str(out)]) == 0
+    assert Run.load(out).mode == "temporal"
+    assert "run written to" in capsys.readouterr().out
+    assert main(["simulate", str(tmp_path / "nope.toml"), "-o", str(tmp_path / "x.npz")]) == 2
+    assert "scene file not found" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
+    (tmp_path / "bad.npz").write_bytes(b"junk")
+    from armadapt.errors import RunFileError
+    with pytest.raises(RunFileError, match="not a readable run file"):
+        Run.load(tmp_path / "bad.npz")
