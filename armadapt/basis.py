@@ -84,7 +84,7 @@ class RBFBasis:
         return b2 / s - (2.0 * b1 * s1 + b * s2) / (s * s) + 2.0 * b * s1 * s1 / (s * s * s)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _rbf_kernel(z, centers, h, derivative, out):  # pragma: no cover - compiled
     """Normalised RBFs and their phase derivatives (quotient rule), row by row."""
     n = centers.shape[0]
@@ -114,7 +114,7 @@ def _rbf_kernel(z, centers, h, derivative, out):  # pragma: no cover - compiled
                              + 2.0 * b[i] * s1 * s1 / (s * s * s))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def row_outer(phi, out):  # pragma: no cover - compiled
     """``out[t, n * N + m] = phi[t, n] * phi[t, m]`` (row-wise outer products)."""
     n = phi.shape[1]

@@ -223,7 +223,7 @@ class CapsuleClearance:
         return np.repeat(np.arange(self.n_bodies), np.diff(self.body_start))
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, nogil=True)
 def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
                          centers, radii, activation, want_jac, parent, axis, kind, q_index,
                          dist, active, jac):  # pragma: no cover - compiled
@@ -290,7 +290,7 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
                         i = parent[i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
                            centers, radii, activation, want_jac, parent, axis, kind, q_index,
                            dist, index, jac):  # pragma: no cover - compiled
@@ -375,7 +375,7 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
                         i = parent[i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def place_segments(rots, origins, prim_joint, prim_a, prim_b, out_a, out_b):  # pragma: no cover - compiled
     """World capsule end points for every configuration: ``oR_j a + o_j``."""
     for k in range(rots.shape[0]):
@@ -388,7 +388,7 @@ def place_segments(rots, origins, prim_joint, prim_a, prim_b, out_a, out_b):  # 
                                   + rots[k, j, r, 2] * prim_b[p, 2])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _orthogonal(x, y, z):  # pragma: no cover - compiled
     norm = np.sqrt(x * x + y * y + z * z)
     if norm < 1e-12:

@@ -102,7 +102,7 @@ class JointChain:
         return jac
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def fk_batch(q, parent, rot, trans, axis, kind, q_index, rots, origins):  # pragma: no cover - compiled
     """Fill ``rots`` (K, nj, 3, 3) and ``origins`` (K, nj, 3) for configurations ``q`` (K, nq)."""
     n_conf = q.shape[0]
@@ -152,7 +152,7 @@ def fk_batch(q, parent, rot, trans, axis, kind, q_index, rots, origins):  # prag
                                         + rots[k, par, r, 2] * local[2, c])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def point_jacobian_into(rot, origin, parent, axis, kind, q_index, joint, point, jac):  # pragma: no cover
     """Add the (3, nq) world Jacobian of ``point`` fixed to ``joint`` into ``jac``."""
     i = joint

@@ -125,7 +125,7 @@ class PathCheck:
         return clr, infl, clr.distance[:, :, 0] - infl - self.margin
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _max_shift(a, b, prim_body, out):  # pragma: no cover - compiled
     """out[j, body] = largest end point shift of the body's capsules from waypoint j
     (sub-phase 0 of either half window) to any of its sub-phases."""

@@ -216,7 +216,7 @@ class DeformationProblem(PathCheck):
         return np.array(rows), np.array(lo), np.array(hi)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pick_rows(need, candidate, jac, picks):  # pragma: no cover - compiled
     """Per waypoint: the (body, sphere) pairs with the least slack whose gradients are
     not nearly parallel to one already picked (|cos| >= 0.95), at most picks.shape[1]."""

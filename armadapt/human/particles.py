@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def propagate(p0, v0, goals, goal_chol, next_cdf, dwell_mean, dwell_sigma, omega, accel_std, dt, n_steps,
               substeps, arrive_radius, start_mode, start_goal, start_remaining, noise, leg_uniform, leg_normal,
               dwell_normal, out):  # pragma: no cover - compiled
