@@ -37,7 +37,6 @@ from __future__ import annotations
 import math
 import threading
 import time as _time
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np

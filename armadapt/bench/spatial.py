@@ -48,7 +48,7 @@ def run(quick: bool = False) -> Section:
             gc.enable()
     times = Timing(np.array([r[0] for r in results]))
     statuses = {s: sum(1 for r in results if r[1] == s) for s in ("clear", "deformed", "budget", "infeasible")}
-    sec.add(f"replans along the F->E motion, 50 particles x 20 steps reaching across it", f"{len(results)} "
+    sec.add("replans along the F->E motion, 50 particles x 20 steps reaching across it", f"{len(results)} "
             f"replans: " + ", ".join(f"{k} {v}" for k, v in statuses.items()))
     sec.add_timing("solve time (all replans)", times, target=5e-3)
     sec.add("solve time p99", fmt_time(times.p99), "p99 < 15 ms", times.p99 < 15e-3)
