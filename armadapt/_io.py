@@ -34,6 +34,15 @@ def check_writable_target(path: str | os.PathLike, what: str = "output") -> Path
     return path
 
 
+def _file_mode() -> int:
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+_FILE_MODE = _file_mode()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, what: str = "output") -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
@@ -47,6 +56,7 @@ def atomic_path(path: str | os.PathLike, what: str = "output") -> Iterator[Path]
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, _FILE_MODE)  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp_path, final)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -55,10 +65,15 @@ def atomic_path(path: str | os.PathLike, what: str = "output") -> Iterator[Path]
 
 
 def write_text_atomic(path: str | os.PathLike, text: str, what: str = "output") -> Path:
-    """Write ``text`` to ``path`` atomically (temp file + fsync + rename)."""
+    """Write ``text`` (UTF-8) to ``path`` atomically (temp file + fsync + rename)."""
+    return write_bytes_atomic(path, text.encode("utf-8"), what)
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, what: str = "output") -> Path:
+    """Write ``data`` to ``path`` atomically (temp file + fsync + rename)."""
     with atomic_path(path, what) as tmp:
-        with open(tmp, "w", encoding="utf-8") as handle:
-            handle.write(text)
+        with open(tmp, "wb") as handle:
+            handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
     return Path(path)

@@ -69,7 +69,7 @@ class Run:
             raise
         except FileNotFoundError:
             raise RunFileError(f"{path}: run file not found") from None
-        except (OSError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
             raise RunFileError(f"{path}: not a readable run file ({exc})") from None
         if header.get("format") != FORMAT_NAME:
             raise RunFileError(f"{path}: format must be {FORMAT_NAME!r}, got {header.get('format')!r}")
