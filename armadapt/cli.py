@@ -44,6 +44,16 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="armadapt", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"armadapt {__version__}")
@@ -67,6 +77,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cycles", type=_positive_count, default=None, help="shared task cycles (default: the scene's)")
     p.add_argument("-o", "--output", required=True, metavar="RUN.npz")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("play", help="replay a run file in meshcat, or write it as one offline HTML file")
+    p.add_argument("run", metavar="RUN.npz", help="run file (from simulate or demo)")
+    p.add_argument("--speed", type=_positive_float, default=1.0, help="times real time (default 1)")
+    p.add_argument("--collision", action="store_true", help="draw the capsule model instead of the meshes")
+    p.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML replay instead of playing live")
+    p.add_argument("--stride", type=_positive_count, default=1, help="HTML: keep every n-th recorded step")
+    p.add_argument("--screenshot", metavar="OUT.png", help="HTML: also a PNG of it from headless Chromium")
+    p.add_argument("--at", type=_non_negative_float, default=None, metavar="SECONDS",
+                   help="screenshot: the moment of the run to show (default: 1 s after loading)")
+    p.add_argument("--open", action="store_true", help="live: open the viewer in a web browser")
+    p.add_argument("--no-wait", action="store_true", help="live: play without waiting for a browser, and exit at the end")
+    p.set_defaults(func=_cmd_play)
 
     p = sub.add_parser("demo", help="the main job: every mode on the default scene, metrics, plots, replays")
     p.add_argument("-o", "--output", default="armadapt-demo", help="report folder (default armadapt-demo)")
@@ -107,6 +130,29 @@ def _cmd_simulate(args) -> int:
           f"{m['time_in_margin']:.2f} s inside the margin, {m['contacts']} contacts, "
           f"replan p99 {1e3 * m['replan_p99']:.1f} ms")
     print(f"run written to {args.output}")
+    return 0
+
+
+def _cmd_play(args) -> int:
+    from ._io import check_writable_target
+    from .viz.replay import play, write_html
+
+    if args.html is None:
+        if args.screenshot or args.at is not None:
+            raise ArmadaptError("--screenshot and --at need --html OUT.html")
+        play(args.run, speed=args.speed, collision=args.collision, open_browser=args.open,
+             wait_for_browser=not args.no_wait, linger=not args.no_wait)
+        return 0
+    check_writable_target(args.html, "HTML replay")
+    if args.screenshot:
+        check_writable_target(args.screenshot, "screenshot")
+    out = write_html(args.run, args.html, collision=args.collision, stride=args.stride)
+    print(f"HTML replay written to {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    if args.screenshot:
+        from .viz.browser import screenshot
+
+        screenshot(out, args.screenshot, moment=args.at)
+        print(f"screenshot written to {args.screenshot}")
     return 0
 
 

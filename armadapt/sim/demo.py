@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import write_text_atomic
+from .._io import write_bytes_atomic, write_text_atomic
 from ..errors import ArmadaptError
 from ..scene import Scene
 from .runner import MODES, simulate
@@ -102,7 +102,7 @@ def run_demo(output="armadapt-demo", seeds: int | None = None, scene="pick_place
     figure = study_figure({m: [r[1] for r in runs] for m, runs in results.items()},
                           {m: np.concatenate([r[2] for r in runs]) for m, runs in results.items()},
                           scene.adapter.margin)
-    (out / "study.png").write_bytes(figure)
+    write_bytes_atomic(out / "study.png", figure, "figure")
     written = [out / "metrics.json", out / "table.txt", out / "study.png", out / "runs"]
     if html:
         written += _replays(out, results)
@@ -112,11 +112,9 @@ def run_demo(output="armadapt-demo", seeds: int | None = None, scene="pick_place
 
 
 def _replays(out: Path, results: dict) -> list[Path]:
-    """One HTML replay per mode (the first seed), if the playback module is there."""
-    try:
-        from ..viz.replay import write_html
-    except ImportError:  # playback lands with its own issue
-        return []
+    """One HTML replay per mode (the first seed)."""
+    from ..viz.replay import write_html
+
     folder = out / "replays"
     folder.mkdir(exist_ok=True)
     for mode, runs in results.items():
