@@ -45,3 +45,41 @@ def dense_clearance(robot, promp, weights, phase, phase_rate, prediction, n=300)
     centres = np.array([hand_at(prediction, tt) for tt in t[keep]])
     clr = robot.clearance_batch(q, centres, prediction.radius, activation=0.3)
     return clr.per_configuration()
+
+
+def synthetic_run(robot, n=60, dt=0.01, replan_every=5, unseen=(20, 24), dwell_from=50, seed=0):
+    """A short, fully known run of the shipped pick_place scene: the first motion's mean
+    at phases 0..0.8, then dwelling; a hand moving in from the person's side (unseen on
+    steps ``unseen``); a replan every ``replan_every`` steps with random particles."""
+    from armadapt.scene import Scene
+    from armadapt.sim.run import FORMAT_NAME, FORMAT_VERSION, Run
+
+    rng = np.random.default_rng(seed)
+    scene = Scene.load("pick_place")
+    files = [scene.motion_files[name] for name in scene.sequence]
+    motion = aa.ProMP.load(files[0])
+    t = dt * (1 + np.arange(n))
+    phase = np.minimum(np.linspace(0.0, 0.8 * n / dwell_from, n), 0.8)
+    q = motion.mean(phase)
+    hand = np.linspace([1.0, 0.1, 0.35], [0.55, 0.25, 0.2], n)
+    hand[unseen[0]:unseen[1]] = np.nan
+    separation = np.full(n, np.nan)
+    ok = np.all(np.isfinite(hand), axis=1)
+    separation[ok] = robot.capsule_clearance.evaluate(q[ok], hand[ok][:, None], 0.06).distance.min(axis=(1, 2))
+    status = np.where(np.arange(n) >= dwell_from, 1, 0).astype(np.int16)
+    replan_t = t[:dwell_from:replan_every]
+    points = (hand[np.searchsorted(t, replan_t)][:, None, None, :] + 0.03 * rng.standard_normal(
+        (len(replan_t), 6, 5, 3))).astype(np.float32)
+    arrays = {
+        "t": t, "q": q, "qd": np.gradient(q, dt, axis=0), "phase": phase, "motion": np.zeros(n, np.int16),
+        "status": status, "hand": hand, "hand_obs": hand, "separation": separation,
+        "replan_t": replan_t, "prediction_points": points,
+        "plan_weights": np.tile(motion.mu_w, (len(replan_t), 1)), "plan_motion": np.zeros(len(replan_t), np.int16),
+        "goals": np.array([[0.62, 0.28, 0.1], [0.88, 0.02, 0.08]]),
+    }
+    header = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "scene": str(scene.path), "scene_name": "pick_place",
+              "mode": "spatial", "seed": seed, "robot": "panda", "motion_files": [str(f) for f in files],
+              "margin": 0.1, "hand_radius": 0.06, "status_names": ["executing", "dwell"],
+              "metrics": {"min_separation": float(np.nanmin(separation)), "time_in_margin": 0.0, "contacts": 0,
+                          "robot_motions": 1}}
+    return Run(header, arrays)
