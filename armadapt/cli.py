@@ -88,7 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--at", type=_non_negative_float, default=None, metavar="SECONDS",
                    help="screenshot: the moment of the run to show (default: 1 s after loading)")
     p.add_argument("--open", action="store_true", help="live: open the viewer in a web browser")
-    p.add_argument("--no-wait", action="store_true", help="live: play without waiting for a browser, and exit at the end")
+    p.add_argument("--no-wait", action="store_true",
+                   help="live: play without waiting for a browser, and exit at the end")
     p.set_defaults(func=_cmd_play)
 
     p = sub.add_parser("demo", help="the main job: every mode on the default scene, metrics, plots, replays")

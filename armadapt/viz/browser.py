@@ -80,7 +80,7 @@ class Chromium:
 
         def as_fds_3_and_4():  # runs in the child between fork and exec
             high = [fcntl.fcntl(fd, fcntl.F_DUPFD, 10) for fd in (to_child, from_child)]  # may be 3 or 4 now
-            for target, fd in zip((3, 4), high):
+            for target, fd in zip((3, 4), high, strict=True):
                 os.dup2(fd, target)
                 os.set_inheritable(target, True)
             # every other descriptor Python opened is non-inheritable (PEP 446)
