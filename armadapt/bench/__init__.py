@@ -14,7 +14,7 @@ import os
 
 from .harness import Section
 
-SECTIONS = ("promp", "clearance", "human", "spatial", "temporal")
+SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "replay")
 
 
 def machine() -> str:
