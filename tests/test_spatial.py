@@ -162,3 +162,61 @@ def test_bad_inputs(panda, promp, deformer):
         deformer.solve(0.5, promp.mu_w[:-1], pred, 0.3)
     with pytest.raises(aa.ArmadaptError):
         SpatialDeformer(aa.Robot.load("ur5"), promp)
+
+
+GOAL_TOL = 0.01  # rad
+
+
+def test_a_goal_tolerance_keeps_the_end_of_the_motion(panda, panda_mesh, promp, deformer):
+    """A sphere near the end of the path: free deformation moves the place pose; with a
+    goal tolerance the plan still goes around the sphere but ends where it was taught."""
+    rate = 1.0 / promp.duration
+    pred = aa.Prediction.static(_ee_path(panda, promp)[32] + [0.1, 0, 0], 0.08, horizon=3.5, dt=0.05)
+    goal = promp.mean(np.array([1.0]))[0]
+    free = deformer.solve(0.0, promp.mu_w, pred, rate)
+    _assert_safe(panda_mesh, promp, free, 0.0, rate, pred)
+    assert np.abs(promp.trajectory(free.weights, [1.0])[0] - goal).max() > GOAL_TOL
+    pinned = SpatialDeformer(panda, promp, margin=MARGIN, time_budget=5.0, max_iterations=40,
+                             goal_tolerance=GOAL_TOL)
+    d = pinned.solve(0.0, promp.mu_w, pred, rate)
+    _assert_safe(panda_mesh, promp, d, 0.0, rate, pred)
+    assert np.abs(promp.trajectory(d.weights, [1.0])[0] - goal).max() <= GOAL_TOL + 1e-6
+
+
+def test_a_person_at_the_goal_cannot_be_deformed_around(panda, promp):
+    """The hand over the place pose: no plan that arrives keeps the margin, and the
+    result says so with its true clearance."""
+    rate = 1.0 / promp.duration
+    end = _ee_path(panda, promp)[-1]
+    pred = aa.Prediction.static(end + [0, 0, 0.12], 0.06, horizon=3.5, dt=0.05)
+    pinned = SpatialDeformer(panda, promp, margin=MARGIN, time_budget=5.0, max_iterations=40,
+                             goal_tolerance=GOAL_TOL)
+    d = pinned.solve(0.0, promp.mu_w, pred, rate)
+    assert d.status in ("infeasible", "budget")
+    assert d.min_clearance < MARGIN
+    z = np.linspace(0, 1, 200)
+    true = panda.clearance_batch(promp.trajectory(d.weights, z), pred.points[0], pred.radius).min
+    assert d.min_clearance <= true + 1e-9  # honest: a bound, never better than the truth
+
+
+def test_a_given_goal_overrides_the_mean_end(panda, promp):
+    """Nobody near: the taught plan is clear of people but ends 0.05 rad off the goal
+    given, so it is moved to end within the tolerance of that goal."""
+    rate = 1.0 / promp.duration
+    pred = aa.Prediction.static([2.0, 2.0, 2.0], 0.06, horizon=3.5, dt=0.05)
+    goal = promp.mean(np.array([1.0]))[0] + 0.05
+    pinned = SpatialDeformer(panda, promp, margin=MARGIN, time_budget=5.0, max_iterations=40,
+                             goal_tolerance=GOAL_TOL)
+    d = pinned.solve(0.0, promp.mu_w, pred, rate, goal=goal)
+    assert d.status == "deformed"
+    assert np.abs(promp.trajectory(d.weights, [1.0])[0] - goal).max() <= GOAL_TOL + 1e-6
+    assert np.abs(promp.trajectory(d.weights, [0.0])[0] - promp.mean(np.array([0.0]))[0]).max() <= 1e-3 + 1e-6
+
+
+def test_goal_tolerance_is_checked(panda, promp):
+    with pytest.raises(aa.ArmadaptError, match="goal_tolerance"):
+        SpatialDeformer(panda, promp, goal_tolerance=-0.1)
+    pinned = SpatialDeformer(panda, promp, goal_tolerance=GOAL_TOL)
+    pred = aa.Prediction.static([2.0, 2.0, 2.0], 0.06, horizon=1.0, dt=0.05)
+    with pytest.raises(aa.ArmadaptError, match="goal"):
+        pinned.solve(0.0, promp.mu_w, pred, 1.0 / promp.duration, goal=[0.0, 1.0])

@@ -6,7 +6,10 @@ between waypoints), the plan must keep
 - joint position limits, and velocity limits ``|dq/dz| phase_rate <= v_max``, on a
   grid of phases up to the end of the motion (also past the forecast horizon);
 - continuity: position and velocity at ``phase`` within tolerances of the plan being
-  executed (the paper's ``epsilon_w`` bound).
+  executed (the paper's ``epsilon_w`` bound);
+- optionally the goal: the joint positions at the end of the motion (z = 1) within
+  ``goal_tol`` (rad) of ``goal``, for a motion that must arrive where it was taught to
+  (a place pose), not wherever the deformation leaves it.
 
 The objective is the Mahalanobis distance ``(w - mu_w)^T D (w - mu_w)`` with
 ``D = diag(Sigma_w)^-1`` ("diag", the paper's default) or ``(Sigma_w + reg diag
@@ -85,7 +88,7 @@ class DeformationProblem(PathCheck):
 
     def __init__(self, robot, promp, d_matrix, margin, phase, weights, prediction: Prediction, phase_rate,
                  n_waypoints=30, n_limit_samples=40, position_tol=1e-3, velocity_tol=1e-2, activation=0.3,
-                 limit_pad=1e-3, hold=0.0):
+                 limit_pad=1e-3, hold=0.0, goal=None, goal_tol=None):
         if not (np.isfinite(phase_rate) and phase_rate > 0):
             raise InputError(f"phase_rate must be positive, got {phase_rate}")
         w = np.asarray(weights, dtype=float)
@@ -97,6 +100,7 @@ class DeformationProblem(PathCheck):
         self.given = w
         self._limits(n_limit_samples, limit_pad)
         self._continuity(position_tol, velocity_tol)
+        self._goal(goal, goal_tol)
 
     # ------------------------------------------------------------ set-up
     def _limits(self, n: int, pad: float) -> None:
@@ -115,6 +119,18 @@ class DeformationProblem(PathCheck):
         self.dq_now = wm @ self.dphi_now
         self.pos_tol = float(pos_tol)
         self.dq_tol = float(vel_tol) / self.phase_rate
+
+    def _goal(self, goal, tol) -> None:
+        self.goal = None
+        if tol is None:
+            return
+        goal = np.asarray(goal, dtype=float)
+        if goal.shape != (self.nq,) or not np.all(np.isfinite(goal)):
+            raise InputError(f"goal must be {self.nq} finite joint positions, got shape {goal.shape}")
+        if not (np.isfinite(tol) and tol >= 0):
+            raise InputError(f"goal tolerance must be >= 0 rad, got {tol}")
+        self.goal, self.goal_tol = goal, float(tol)
+        self.phi_end = self.promp.basis(1.0)
 
     # --------------------------------------------------------- evaluation
     def objective(self, w) -> float:
@@ -138,6 +154,8 @@ class DeformationProblem(PathCheck):
         cont = max(float(np.max(np.abs(wm @ self.phi_now - self.q_now))) - self.pos_tol,
                    (float(np.max(np.abs(wm @ self.dphi_now - self.dq_now))) - self.dq_tol) * self.phase_rate,
                    0.0) - LINEAR_TOL
+        if self.goal is not None:
+            cont = max(cont, float(np.max(np.abs(wm @ self.phi_end - self.goal))) - self.goal_tol - LINEAR_TOL)
         lim, cont = max(lim, 0.0), max(cont, 0.0)
         return Evaluation(w, clr.distance, clr.jacobian, infl, slack, lim, cont)
 
@@ -190,7 +208,8 @@ class DeformationProblem(PathCheck):
         return self._stack(rows, lo, hi)
 
     def continuity_rows(self, w):
-        """Rows keeping position and phase velocity at ``phase`` near the executed plan."""
+        """Rows keeping position and phase velocity at ``phase`` near the executed plan,
+        and the end of the motion near the goal (if one is set)."""
         wm = self.promp.weight_matrix(w)
         dq = wm @ self.phi_now - self.q_now
         ddq = wm @ self.dphi_now - self.dq_now
@@ -202,6 +221,12 @@ class DeformationProblem(PathCheck):
             rows.append(self._joint_row(i, self.dphi_now))
             lo.append(-self.dq_tol - ddq[i])
             hi.append(self.dq_tol - ddq[i])
+        if self.goal is not None:
+            miss = wm @ self.phi_end - self.goal
+            for i in range(self.nq):
+                rows.append(self._joint_row(i, self.phi_end))
+                lo.append(-self.goal_tol - miss[i])
+                hi.append(self.goal_tol - miss[i])
         return self._stack(rows, lo, hi)
 
     def _joint_row(self, joint: int, basis_row: np.ndarray) -> np.ndarray:

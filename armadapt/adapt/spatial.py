@@ -68,14 +68,19 @@ class SpatialDeformer:
     "diag" (the paper's default) or "full". ``position_tol`` (rad) and
     ``velocity_tol`` (rad/s) bound the jump at the current phase. ``trust_region``
     (rad) is the initial step bound per weight. ``time_budget`` (s) and
-    ``max_iterations`` bound the SQP.
+    ``max_iterations`` bound the SQP. ``goal_tolerance`` (rad, default None: the
+    paper's unconstrained end) keeps every joint at the end of the motion within that
+    of the goal (the ``goal`` passed to :meth:`solve`, else the ProMP's mean end): a
+    deformation may then go around the person but must still arrive, and reports
+    ``"infeasible"``/``"budget"`` when the person is in the way of the goal itself.
     """
 
     def __init__(self, robot, promp, margin: float = 0.10, covariance: str = "diag", n_waypoints: int = 30,
                  n_limit_samples: int = 40, position_tol: float = 1e-3, velocity_tol: float = 1e-2,
                  trust_region: float = 3.0, max_iterations: int = 12, time_budget: float = 0.01,
                  init_from_demos: bool = True, rows_per_waypoint: int = 2, full_reg: float = 0.05,
-                 restart_violation: float = 0.03, restarts: int = 4, hold: float = 0.0):
+                 restart_violation: float = 0.03, restarts: int = 4, hold: float = 0.0,
+                 goal_tolerance: float | None = None):
         if tuple(promp.joint_names) != tuple(robot.joint_names):
             raise InputError(f"the ProMP's joints {list(promp.joint_names)} are not the robot's "
                              f"{list(robot.joint_names)}")
@@ -97,17 +102,25 @@ class SpatialDeformer:
         self.target_slack = 2e-3  # m asked of the linearised rows beyond the margin
         self.restart_violation = float(restart_violation)
         self.hold = float(hold)  # s the arm rests at the end of the motion (kept clear too)
+        if goal_tolerance is not None and not (np.isfinite(goal_tolerance) and goal_tolerance >= 0):
+            raise InputError(f"goal_tolerance must be >= 0 rad or None, got {goal_tolerance}")
+        self.goal_tolerance = None if goal_tolerance is None else float(goal_tolerance)
+        self.mean_goal = promp.mean(np.array([1.0]))[0]
         self._iteration_time = 1e-3
         self.restarts = int(restarts)
 
-    def problem(self, phase, weights, prediction, phase_rate) -> DeformationProblem:
+    def problem(self, phase, weights, prediction, phase_rate, goal=None) -> DeformationProblem:
         """The nonlinear problem this deformer solves for one replan."""
+        if self.goal_tolerance is not None and goal is None:
+            goal = self.mean_goal
         return DeformationProblem(self.robot, self.promp, self.d_matrix, self.margin, phase, weights, prediction,
-                                  phase_rate, hold=self.hold, **self.options)
+                                  phase_rate, hold=self.hold, goal=goal, goal_tol=self.goal_tolerance,
+                                  **self.options)
 
     # -------------------------------------------------------------- solve
-    def solve(self, phase: float, weights, prediction, phase_rate: float) -> Deformation:
-        """New weights for the rest of the motion; see the module docstring.
+    def solve(self, phase: float, weights, prediction, phase_rate: float, goal=None) -> Deformation:
+        """New weights for the rest of the motion; see the module docstring. ``goal``
+        (joint positions, rad) is where the motion must end if ``goal_tolerance`` is set.
 
         The SQP starts from the given plan. The problem is not convex (a link can pass
         an obstacle on either side), so when the given plan is far from safe (more
@@ -118,7 +131,7 @@ class SpatialDeformer:
         start = time.perf_counter()
         deadline = start + self.time_budget
         self._iteration_time = 1e-3  # s, until an iteration of this solve says more
-        prob = self.problem(phase, weights, prediction, phase_rate)
+        prob = self.problem(phase, weights, prediction, phase_rate, goal)
         given = prob.evaluate(prob.given, jacobian=True)
         if given.violation <= 0.0 and not given.inside_now:
             return self._result(given, "clear", 0, start, prob)
@@ -151,7 +164,7 @@ class SpatialDeformer:
         while iterations < self.max_iterations and (iterations == 0 or self._time_left(deadline)):
             tick = time.perf_counter()
             iterations += 1
-            step, tau = self._qp_step(prob, current, trust)
+            step, tau = self._qp_step(prob, current, trust, deadline)
             if step is None:
                 trust *= 0.5
                 continue
@@ -209,9 +222,10 @@ class SpatialDeformer:
             out.append(w_demo + d_inv @ e_rows.T @ lam)
         return out
 
-    def _qp_step(self, prob: DeformationProblem, current: Evaluation, trust: np.ndarray):
+    def _qp_step(self, prob: DeformationProblem, current: Evaluation, trust: np.ndarray, deadline: float):
         """The QP step ``dw`` and its predicted leftover violation ``tau`` (m); (None, inf)
-        if ProxQP fails.
+        if ProxQP fails, or if the hard QP failed so close to ``deadline`` that the
+        elastic one (which costs about twice as much) would overrun it.
 
         First with hard clearance rows; if that QP is infeasible (the linearised
         margin cannot be met inside the trust region), again with elastic rows: one
@@ -225,9 +239,9 @@ class SpatialDeformer:
         c_rows, c_lo, c_hi = prob.continuity_rows(w)
         soft = g_rows * s[None, :]
         hard = np.vstack([l_rows, c_rows]) * s[None, :]
-        hard_lo, hard_hi = np.concatenate([l_lo, c_lo]), np.concatenate([l_hi, c_hi])
-        grad = s * (2.0 * self.d_matrix @ (w - prob.mu))
         box = trust / s
+        hard_lo, hard_hi = self._reachable(hard, np.concatenate([l_lo, c_lo]), np.concatenate([l_hi, c_hi]), box)
+        grad = s * (2.0 * self.d_matrix @ (w - prob.mu))
         if not self._elastic:
             # a row asking for more than it can get is capped at 90 % of what it can
             # get inside the box while the continuity rows hold (its gradient projected
@@ -236,11 +250,14 @@ class SpatialDeformer:
             free = soft - (soft @ e.T) @ np.linalg.solve(e @ e.T + 1e-12 * np.eye(len(e)), e)
             attainable = np.abs(free) @ box
             capped = np.minimum(g_rhs, np.where(g_rhs > 0, 0.9 * attainable, g_rhs))
+            tick = time.perf_counter()
             x = self._proxqp(self.h_scaled, grad, np.vstack([soft, hard]), np.concatenate([capped, hard_lo]),
                              np.concatenate([np.full(len(g_rhs), INF), hard_hi]), -box, box, max_iter=15)
             if x is not None:
                 return x * s, float(np.max(g_rhs - capped, initial=0.0))
             self._elastic = True  # proving infeasibility is slow: stay elastic for this solve
+            if time.perf_counter() + 2.0 * (time.perf_counter() - tick) > deadline:
+                return None, np.inf
         n = len(w)
         h = np.zeros((n + 1, n + 1))
         h[:n, :n] = self.h_scaled
@@ -255,6 +272,15 @@ class SpatialDeformer:
         if x[n] < 1e-6:
             self._elastic = False  # the margin is reachable again: hard rows are cheaper
         return x[:n] * s, float(x[n])
+
+    @staticmethod
+    def _reachable(rows, lo, hi, box):
+        """Linear rows ``lo <= rows x <= hi`` that the plan violates now (``lo > 0`` or
+        ``hi < 0``: a goal or limit it does not meet yet) ask for at most 90 % of what
+        the trust box can give each row on its own, so that the QP stays feasible and
+        each step closes part of the gap; rows that hold keep their bounds."""
+        attainable = 0.9 * (np.abs(rows) @ box)
+        return np.where(lo > 0, np.minimum(lo, attainable), lo), np.where(hi < 0, np.maximum(hi, -attainable), hi)
 
     @staticmethod
     def _proxqp(h, g, rows, lo, hi, box_lo, box_hi, max_iter: int = 100):
