@@ -7,6 +7,8 @@ ended, so there are no gaps or jumps), and adapts it to the person:
 - ``"none"``: plain ProMP execution at the nominal rate (the paper's mode N);
 - ``"spatial"``: deforms the motion (:class:`~armadapt.adapt.spatial.SpatialDeformer`,
   mode D); if no safe plan is found in time it keeps the best one found and says so;
+  with ``deformer_options={"goal_tolerance": rad}`` every deformed motion still ends
+  where it was taught to (the end of its weights when it began: ``adapter.goal``);
 - ``"temporal"``: slows and stops along the unchanged path
   (:class:`~armadapt.adapt.temporal.TemporalScaler`, mode T);
 - ``"hybrid"``: deforms first; where the deformer finds no safe plan in time, or the
@@ -78,6 +80,7 @@ class _Request:
     weights: np.ndarray
     prediction: object
     rate: float
+    goal: np.ndarray  # where the motion must end (joint positions), if the deformer keeps a goal
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,7 @@ class Adapter:
         # state
         self.motion, self.phase, self.rate = 0, 0.0, 0.0
         self.weights = motions[0].mu_w.copy()
+        self.goal = motions[0].trajectory(self.weights, [1.0])[0]
         self.time = None
         self.dwell_until: float | None = None
         self.done = False
@@ -196,6 +200,7 @@ class Adapter:
         promp = self.motions[index]
         self.motion, self.phase = index, 0.0
         self.weights = promp.mu_w.copy() if q is None else promp.pass_through(0.0, q, np.zeros(promp.n_joints))
+        self.goal = promp.trajectory(self.weights, [1.0])[0]  # the taught end, from where this motion starts
         self.rate = self._nominal()  # demonstrations start at rest: q'(0) = 0, no velocity jump
         self._pending = None
         if self.scalers is not None:
@@ -237,7 +242,7 @@ class Adapter:
             handover_phase = min(self.phase + self.rate * self.replan_period, 1.0)
             self._request_id += 1
             request = _Request(self._request_id, self.motion, handover_phase, self.weights.copy(), pred,
-                               self._nominal())
+                               self._nominal(), self.goal)
             if self._worker is not None:
                 self._worker.submit(request)
             else:
@@ -251,7 +256,8 @@ class Adapter:
 
     def _solve(self, request: _Request) -> _Result:
         start = _time.perf_counter()
-        d = self.deformers[request.motion].solve(request.phase, request.weights, request.prediction, request.rate)
+        d = self.deformers[request.motion].solve(request.phase, request.weights, request.prediction, request.rate,
+                                                 goal=request.goal)
         return _Result(request, np.array(d.weights), d.status, d.min_clearance, _time.perf_counter() - start)
 
     def _handover(self) -> None:

@@ -43,6 +43,7 @@ class AdapterSpec:
     n_particles: int = 50
     time_budget: float = 0.01
     ssm: bool = True
+    goal_tolerance: float | None = None  # rad: deformed motions still end at their taught pose
 
 
 @dataclass(frozen=True)

@@ -70,6 +70,31 @@ def test_motion_is_continuous_across_replans_and_motion_switches(panda, motions,
             assert b.phase >= a.phase
 
 
+def _motion_ends(adapter, hands):
+    """(motion, largest joint error from the adapter's goal for it) at each motion's end."""
+    ends, before = [], None
+    for k, hand in enumerate(hands):
+        goal, motion = adapter.goal.copy(), adapter.motion
+        cmd = adapter.step((k + 1) * DT, hand)
+        if before is not None and before.phase < 1.0 <= cmd.phase:
+            ends.append((motion, float(np.abs(cmd.q - goal).max())))
+        before = cmd
+    adapter.close()
+    return ends
+
+
+def test_a_goal_tolerance_makes_deformed_motions_arrive(panda, motions):
+    """The person works at box E, where the F->E motion ends: free deformation ends it
+    elsewhere; with a goal tolerance every motion ends at its taught pose."""
+    hands = _human_stream(16.0)
+    free = _motion_ends(aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", dwell=[0.5, 0.3]), hands)
+    assert max(err for _, err in free) > 0.05  # the scene really moves the end
+    pinned = _motion_ends(aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", dwell=[0.5, 0.3],
+                                     deformer_options={"goal_tolerance": 0.01, "time_budget": 0.05}), hands)
+    assert len(pinned) >= 2
+    assert max(err for _, err in pinned) <= 0.01 + 1e-4
+
+
 def test_a_lost_hand_slows_the_robot_to_a_stop(panda, motions):
     adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial")
     far = [np.array([1.5, 0.0, 0.3])] * 80

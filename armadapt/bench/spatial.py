@@ -76,4 +76,21 @@ def run(quick: bool = False) -> Section:
         sec.add("clearance ours vs SLSQP (min over the plan, m)",
                 f"ours median {np.median(ours_c):.3f}, SLSQP median {np.median(ref_c):.3f}; ours >= SLSQP - 1 mm "
                 f"in {better}/{len(pick)}", "equal or better", better == len(pick))
+    _pinned(sec, robot, promp, scenes)
     return sec
+
+
+def _pinned(sec: Section, robot, promp, scenes) -> None:
+    """The same replans with the end of the motion held within 0.01 rad of its goal."""
+    deformer = SpatialDeformer(robot, promp, goal_tolerance=0.01)
+    replans(deformer, promp, scenes[:1], np.random.default_rng(1))
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        results = replans(deformer, promp, scenes, np.random.default_rng(0))
+    finally:
+        if enabled:
+            gc.enable()
+    statuses = {s: sum(1 for r in results if r[1] == s) for s in ("clear", "deformed", "budget", "infeasible")}
+    sec.add_timing("with goal_tolerance 0.01 rad: solve time (all replans; " +
+                   ", ".join(f"{k} {v}" for k, v in statuses.items()) + ")", Timing(np.array([r[0] for r in results])))

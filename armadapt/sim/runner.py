@@ -77,7 +77,8 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     spec = scene.adapter
     adapter = Adapter(robot, motions, predictor, mode, dwell=scene.dwell, margin=spec.margin,
                       replan_period=spec.replan_period, horizon=spec.horizon, forecast_dt=spec.forecast_dt,
-                      n_particles=spec.n_particles, deformer_options={"time_budget": spec.time_budget},
+                      n_particles=spec.n_particles,
+                      deformer_options={"time_budget": spec.time_budget, "goal_tolerance": spec.goal_tolerance},
                       ssm=SpeedSeparationMonitor() if spec.ssm else None, threaded=threaded,
                       prediction_seed=seed)
     goals = scene.goals()
