@@ -223,11 +223,49 @@ class CapsuleClearance:
         return np.repeat(np.arange(self.n_bodies), np.diff(self.body_start))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _place_body(rot, org, prim_a, prim_b, start, stop, centre, wa, wb):  # pragma: no cover - compiled
+    """World end points of a body's capsules ``start:stop`` into ``wa``/``wb``; returns
+    the world position of the body's bounding-sphere centre."""
+    for p in range(start, stop):
+        for r in range(3):
+            wa[p, r] = org[r] + rot[r, 0] * prim_a[p, 0] + rot[r, 1] * prim_a[p, 1] + rot[r, 2] * prim_a[p, 2]
+            wb[p, r] = org[r] + rot[r, 0] * prim_b[p, 0] + rot[r, 1] * prim_b[p, 1] + rot[r, 2] * prim_b[p, 2]
+    return (org[0] + rot[0, 0] * centre[0] + rot[0, 1] * centre[1] + rot[0, 2] * centre[2],
+            org[1] + rot[1, 0] * centre[0] + rot[1, 1] * centre[1] + rot[1, 2] * centre[2],
+            org[2] + rot[2, 0] * centre[0] + rot[2, 1] * centre[1] + rot[2, 2] * centre[2])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _distance_jacobian(rots, origins, joint, cx, cy, cz, nx, ny, nz, parent, axis, kind, q_index,
+                       out):  # pragma: no cover - compiled
+    """``out[q] = dd/dq = -n . J_p`` for the witness point c on a body moved by ``joint``
+    (and its ancestors): revolute ``J_p = a x (c - o)``, prismatic ``J_p = a``, with the
+    joint axis ``a`` and origin ``o`` in the world frame (``rots``/``origins`` of one
+    configuration)."""
+    i = joint
+    while i > 0:
+        ax = rots[i, 0, 0] * axis[i, 0] + rots[i, 0, 1] * axis[i, 1] + rots[i, 0, 2] * axis[i, 2]
+        ay = rots[i, 1, 0] * axis[i, 0] + rots[i, 1, 1] * axis[i, 1] + rots[i, 1, 2] * axis[i, 2]
+        az = rots[i, 2, 0] * axis[i, 0] + rots[i, 2, 1] * axis[i, 1] + rots[i, 2, 2] * axis[i, 2]
+        if kind[i] == 0:
+            rx, ry, rz = cx - origins[i, 0], cy - origins[i, 1], cz - origins[i, 2]
+            vx, vy, vz = ay * rz - az * ry, az * rx - ax * rz, ax * ry - ay * rx
+        else:
+            vx, vy, vz = ax, ay, az
+        out[q_index[i]] = -(nx * vx + ny * vy + nz * vz)
+        i = parent[i]
+
+
 @numba.njit(cache=True, nogil=True)
 def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
                          centers, radii, activation, want_jac, parent, axis, kind, q_index,
                          dist, active, jac):  # pragma: no cover - compiled
-    """Fill ``dist``/``active``/``jac`` (K, B, S[, nq]); see :class:`CapsuleClearance`."""
+    """Fill ``dist``/``active``/``jac`` (K, B, S[, nq]); see :class:`CapsuleClearance`.
+
+    The nearest-capsule loop is written out here and in :func:`capsule_sphere_nearest`
+    on purpose: as a shared helper (also with ``inline="always"``) both kernels ran
+    2.3x slower (1.44 ms instead of 0.64 ms for 30 x 11 x 50, measured)."""
     n_conf = centers.shape[0]
     n_sph = centers.shape[1]
     n_body = body_joint.shape[0]
@@ -237,15 +275,8 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
     for k in range(n_conf):
         for b in range(n_body):
             j = body_joint[b]
-            rot = rots[k, j]
-            org = origins[k, j]
-            for p in range(body_start[b], body_start[b + 1]):
-                for r in range(3):
-                    wa[p, r] = org[r] + rot[r, 0] * prim_a[p, 0] + rot[r, 1] * prim_a[p, 1] + rot[r, 2] * prim_a[p, 2]
-                    wb[p, r] = org[r] + rot[r, 0] * prim_b[p, 0] + rot[r, 1] * prim_b[p, 1] + rot[r, 2] * prim_b[p, 2]
-            bc0 = org[0] + rot[0, 0] * body_centre[b, 0] + rot[0, 1] * body_centre[b, 1] + rot[0, 2] * body_centre[b, 2]
-            bc1 = org[1] + rot[1, 0] * body_centre[b, 0] + rot[1, 1] * body_centre[b, 1] + rot[1, 2] * body_centre[b, 2]
-            bc2 = org[2] + rot[2, 0] * body_centre[b, 0] + rot[2, 1] * body_centre[b, 1] + rot[2, 2] * body_centre[b, 2]
+            start, stop = body_start[b], body_start[b + 1]
+            bc0, bc1, bc2 = _place_body(rots[k, j], origins[k, j], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
             for s in range(n_sph):
                 px, py, pz = centers[k, s, 0], centers[k, s, 1], centers[k, s, 2]
                 lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_radius[b] - radii[k, s]
@@ -253,9 +284,10 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
                     dist[k, b, s] = lower
                     active[k, b, s] = False
                     continue
+                # the nearest of the body's capsules: witness point c on its axis, normal n toward p
                 best = np.inf
                 cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
-                for p in range(body_start[b], body_start[b + 1]):
+                for p in range(start, stop):
                     abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
                     denom = abx * abx + aby * aby + abz * abz
                     t = 0.0
@@ -276,18 +308,8 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
                 dist[k, b, s] = best
                 active[k, b, s] = True
                 if want_jac:
-                    i = j
-                    while i > 0:
-                        ax = rots[k, i, 0, 0] * axis[i, 0] + rots[k, i, 0, 1] * axis[i, 1] + rots[k, i, 0, 2] * axis[i, 2]
-                        ay = rots[k, i, 1, 0] * axis[i, 0] + rots[k, i, 1, 1] * axis[i, 1] + rots[k, i, 1, 2] * axis[i, 2]
-                        az = rots[k, i, 2, 0] * axis[i, 0] + rots[k, i, 2, 1] * axis[i, 1] + rots[k, i, 2, 2] * axis[i, 2]
-                        if kind[i] == 0:
-                            rx, ry, rz = cx - origins[k, i, 0], cy - origins[k, i, 1], cz - origins[k, i, 2]
-                            vx, vy, vz = ay * rz - az * ry, az * rx - ax * rz, ax * ry - ay * rx
-                        else:
-                            vx, vy, vz = ax, ay, az
-                        jac[k, b, s, q_index[i]] = -(nx * vx + ny * vy + nz * vz)
-                        i = parent[i]
+                    _distance_jacobian(rots[k], origins[k], j, cx, cy, cz, nx, ny, nz, parent, axis, kind, q_index,
+                                       jac[k, b, s])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -306,23 +328,17 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
     for k in range(n_conf):
         for b in range(n_body):
             j = body_joint[b]
-            rot = rots[k, j]
-            org = origins[k, j]
-            for p in range(body_start[b], body_start[b + 1]):
-                for r in range(3):
-                    wa[p, r] = org[r] + rot[r, 0] * prim_a[p, 0] + rot[r, 1] * prim_a[p, 1] + rot[r, 2] * prim_a[p, 2]
-                    wb[p, r] = org[r] + rot[r, 0] * prim_b[p, 0] + rot[r, 1] * prim_b[p, 1] + rot[r, 2] * prim_b[p, 2]
-            bc0 = org[0] + rot[0, 0] * body_centre[b, 0] + rot[0, 1] * body_centre[b, 1] + rot[0, 2] * body_centre[b, 2]
-            bc1 = org[1] + rot[1, 0] * body_centre[b, 0] + rot[1, 1] * body_centre[b, 1] + rot[1, 2] * body_centre[b, 2]
-            bc2 = org[2] + rot[2, 0] * body_centre[b, 0] + rot[2, 1] * body_centre[b, 1] + rot[2, 2] * body_centre[b, 2]
+            start, stop = body_start[b], body_start[b + 1]
+            bc0, bc1, bc2 = _place_body(rots[k, j], origins[k, j], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
             for s in range(n_sph):
                 px, py, pz = centers[k, s, 0], centers[k, s, 1], centers[k, s, 2]
                 lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_radius[b] - radii[k, s]
                 if lower > activation or lower >= dist[k, b, n_keep - 1]:
                     continue
+                # the nearest of the body's capsules: witness point c on its axis, normal n toward p
                 best = np.inf
                 cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
-                for p in range(body_start[b], body_start[b + 1]):
+                for p in range(start, stop):
                     abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
                     denom = abx * abx + aby * aby + abz * abz
                     t = 0.0
@@ -338,7 +354,7 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
                         cx, cy, cz = qx, qy, qz
                         if norm > 1e-12:
                             nx, ny, nz = dx / norm, dy / norm, dz / norm
-                        else:
+                        else:  # centre on the segment: any normal orthogonal to it
                             nx, ny, nz = _orthogonal(abx, aby, abz)
                 if best >= dist[k, b, n_keep - 1]:
                     continue
@@ -358,21 +374,9 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
                 for slot in range(n_keep):
                     if index[k, b, slot] < 0:
                         break
-                    i = j
-                    while i > 0:
-                        ax = rots[k, i, 0, 0] * axis[i, 0] + rots[k, i, 0, 1] * axis[i, 1] + rots[k, i, 0, 2] * axis[i, 2]
-                        ay = rots[k, i, 1, 0] * axis[i, 0] + rots[k, i, 1, 1] * axis[i, 1] + rots[k, i, 1, 2] * axis[i, 2]
-                        az = rots[k, i, 2, 0] * axis[i, 0] + rots[k, i, 2, 1] * axis[i, 1] + rots[k, i, 2, 2] * axis[i, 2]
-                        if kind[i] == 0:
-                            rx = keep_c[slot, 0] - origins[k, i, 0]
-                            ry = keep_c[slot, 1] - origins[k, i, 1]
-                            rz = keep_c[slot, 2] - origins[k, i, 2]
-                            vx, vy, vz = ay * rz - az * ry, az * rx - ax * rz, ax * ry - ay * rx
-                        else:
-                            vx, vy, vz = ax, ay, az
-                        jac[k, b, slot, q_index[i]] = -(keep_n[slot, 0] * vx + keep_n[slot, 1] * vy
-                                                        + keep_n[slot, 2] * vz)
-                        i = parent[i]
+                    _distance_jacobian(rots[k], origins[k], j, keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2],
+                                       keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2], parent, axis, kind,
+                                       q_index, jac[k, b, slot])
 
 
 @numba.njit(cache=True, nogil=True)
