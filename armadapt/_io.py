@@ -1,16 +1,27 @@
-"""Small file helpers shared by every writer: atomic writes and data folders."""
+"""Small file helpers: atomic writes, data folders, reading TOML files."""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 
 from .errors import ArmadaptError
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def read_toml(path: Path, error: type[ArmadaptError], what: str) -> dict:
+    """The TOML document at ``path``; a missing or broken file is ``error`` naming it."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{path}: {what} file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML ({exc})") from None
 
 
 def data_dir(name: str) -> Path:

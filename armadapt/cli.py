@@ -14,44 +14,38 @@ from . import __version__
 from .errors import ArmadaptError
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"must be at least 2, got {value}")
-    return value
+def _integer(least: int):
+    """argparse type: a whole number >= ``least``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least}, got {value}")
+        return value
+
+    return parse
 
 
-def _positive_count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
+def _number(*, positive: bool):
+    """argparse type: a finite number > 0 (``positive``) or >= 0."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (value > 0 if positive else value >= 0) or value == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be a finite number {'>' if positive else '>='} 0, got {text!r}")
+        return value
+
+    return parse
 
 
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
+_at_least_two, _count = _integer(2), _integer(1)
+_positive, _non_negative = _number(positive=True), _number(positive=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -64,8 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("demos", nargs="+", metavar="DEMO", help="CSV, NPZ or ROS bag files")
     p.add_argument("--robot", required=True, help="shipped robot name (panda, ur5, xarm7) or a robot TOML")
     p.add_argument("-o", "--output", required=True, metavar="OUT.promp.json")
-    p.add_argument("--n-basis", type=_positive_int, default=7, help="basis functions per joint (default 7)")
-    p.add_argument("--ridge", type=_non_negative_float, default=1e-6, help="ridge regularisation (default 1e-6)")
+    p.add_argument("--n-basis", type=_at_least_two, default=7, help="basis functions per joint (default 7)")
+    p.add_argument("--ridge", type=_non_negative, default=1e-6, help="ridge regularisation (default 1e-6)")
     p.add_argument("--plot", metavar="OUT.png", help="write a per-joint plot of the fit")
     p.add_argument("--topic", help="JointState topic of ROS bags with several")
     p.set_defaults(func=_cmd_teach)
@@ -74,18 +68,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", metavar="SCENE.toml", help="scene file (or a shipped scene name: pick_place)")
     p.add_argument("--mode", default="spatial", choices=("none", "spatial", "temporal", "hybrid"))
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--cycles", type=_positive_count, default=None, help="shared task cycles (default: the scene's)")
+    p.add_argument("--cycles", type=_count, default=None, help="shared task cycles (default: the scene's)")
     p.add_argument("-o", "--output", required=True, metavar="RUN.npz")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("play", help="replay a run file in meshcat, or write it as one offline HTML file")
     p.add_argument("run", metavar="RUN.npz", help="run file (from simulate or demo)")
-    p.add_argument("--speed", type=_positive_float, default=1.0, help="times real time (default 1)")
+    p.add_argument("--speed", type=_positive, default=1.0, help="times real time (default 1)")
     p.add_argument("--collision", action="store_true", help="draw the capsule model instead of the meshes")
     p.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML replay instead of playing live")
-    p.add_argument("--stride", type=_positive_count, default=1, help="HTML: keep every n-th recorded step")
+    p.add_argument("--stride", type=_count, default=1, help="HTML: keep every n-th recorded step")
     p.add_argument("--screenshot", metavar="OUT.png", help="HTML: also a PNG of it from headless Chromium")
-    p.add_argument("--at", type=_non_negative_float, default=None, metavar="SECONDS",
+    p.add_argument("--at", type=_non_negative, default=None, metavar="SECONDS",
                    help="screenshot: the moment of the run to show (default: 1 s after loading)")
     p.add_argument("--open", action="store_true", help="live: open the viewer in a web browser")
     p.add_argument("--no-wait", action="store_true",
@@ -94,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the main job: every mode on the default scene, metrics, plots, replays")
     p.add_argument("-o", "--output", default="armadapt-demo", help="report folder (default armadapt-demo)")
-    p.add_argument("--seeds", type=_positive_count, default=5, help="seeds per mode (default 5)")
+    p.add_argument("--seeds", type=_count, default=5, help="seeds per mode (default 5)")
     p.add_argument("--scene", default="pick_place", help="scene file or shipped scene name (default pick_place)")
     p.set_defaults(func=_cmd_demo)
 

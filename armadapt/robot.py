@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import os
 import sys
-import tomllib
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -29,7 +28,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from ._io import data_dir
+from ._io import data_dir, read_toml
 from .capsules import build_capsule_model
 from .clearance import CapsuleClearance, Clearance, MeshClearance, TrajectoryClearance
 from .errors import RobotError
@@ -148,12 +147,7 @@ class RobotSpec:
 
 def read_spec(path: Path) -> RobotSpec:
     """Parse and check a robot TOML file."""
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RobotError(f"{path}: robot file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RobotError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, RobotError, "robot")
     known = {"name", "description", "urdf", "srdf", "joints", "lock", "tool_frame", "home", "limits", "collision"}
     unknown = sorted(set(doc) - known)
     if unknown:
@@ -279,7 +273,7 @@ class Robot:
             full = pin.buildModelFromXML(xml)
         except Exception as exc:  # pinocchio raises ValueError/RuntimeError for broken URDFs
             raise RobotError(f"{urdf_path}: Pinocchio cannot build a model ({exc})") from None
-        controlled, locked_ids, q_ref = _choose_joints(full, joints, lock or {}, urdf_path)
+        _, locked_ids, q_ref = _choose_joints(full, joints, lock or {}, urdf_path)
         str_dirs = [str(d) for d in dirs]
         try:
             mesh_full = pin.buildGeomFromUrdfString(full, xml, pin.GeometryType.COLLISION, package_dirs=str_dirs)

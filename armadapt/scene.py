@@ -10,13 +10,12 @@ every field and says which one is wrong, in which file.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ._io import data_dir
+from ._io import data_dir, read_toml
 from .errors import ArmadaptError, SceneError
 from .promp import ProMP
 
@@ -83,12 +82,7 @@ class Scene:
             shipped = data_dir("scenes") / path.name
             if shipped.exists():
                 path = shipped
-        try:
-            doc = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise SceneError(f"{path}: scene file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise SceneError(f"{path}: not valid TOML ({exc})") from None
+        doc = read_toml(path, SceneError, "scene")
         return _parse(path, doc)
 
     def load_motions(self) -> list[ProMP]:

@@ -99,7 +99,6 @@ class PathCheck:
         else:
             self.centers = np.full((n_wp, size, 3), FAR)
             self.radii = np.zeros((n_wp, size))
-        self.has_spheres = hi > lo
 
     def configurations(self, w) -> np.ndarray:
         """Joint positions at the waypoints, (J, nq)."""
