@@ -142,6 +142,7 @@ class Adapter:
         self.replan_times: list[float] = []
         self.last_prediction = None
         self._pending: _Result | None = None
+        self._now: dict | None = None  # see _plan_now
         self._request_id = 0
         self._worker = _Worker(self) if self.threaded and self.deformers else None
 
@@ -323,32 +324,45 @@ class Adapter:
             return False
         if self.time - self._stopped_since < self.patience or not filt.initialized or filt.speed > 0.15:
             return False
-        q = self.motions[self.motion].trajectory(self.weights, [self.phase])[0]
-        separation = self.robot.capsule_clearance.nearest(q[None], filt.position[None], 0.0, 1, False).min
-        self._going_on = separation > 2.0 * self.margin
+        self._going_on = self._separation_now() > 2.0 * self.margin
         return self._going_on
 
     def _ssm_cap(self) -> float:
         filt = self.predictor.filter
         if not filt.initialized:
             return math.inf
-        q = self.motions[self.motion].trajectory(self.weights, [self.phase])[0]
-        separation = self.robot.capsule_clearance.nearest(q[None], filt.position[None], 0.0, 1, False).min
         speed = self._point_speed_per_phase()
-        return self.ssm.rate_cap(separation, filt.speed, speed)
+        return self.ssm.rate_cap(self._separation_now(), filt.speed, speed)
+
+    def _plan_now(self) -> dict:
+        """The plan at the current phase: ``q`` and ``|dq/dz|``, and (on first use) the
+        capsule separation to the filtered hand. Computed once per (time, motion, phase,
+        weights): the caps and the stand-off check of a cycle all read it."""
+        now = self._now
+        if (now is None or now["time"] != self.time or now["motion"] != self.motion or now["phase"] != self.phase
+                or now["weights"] is not self.weights):
+            promp = self.motions[self.motion]
+            now = self._now = {"time": self.time, "motion": self.motion, "phase": self.phase, "weights": self.weights,
+                               "q": promp.trajectory(self.weights, [self.phase])[0],
+                               "dq": np.abs(promp.trajectory(self.weights, [self.phase], 1)[0])}
+        return now
+
+    def _separation_now(self) -> float:
+        now = self._plan_now()
+        if "separation" not in now:
+            hand = self.predictor.filter.position
+            now["separation"] = self.robot.capsule_clearance.nearest(now["q"][None], hand[None], 0.0, 1, False).min
+        return now["separation"]
 
     def _point_speed_per_phase(self) -> float:
-        dq = np.abs(self.motions[self.motion].trajectory(self.weights, [self.phase], 1)[0])
-        return float(np.max(self.robot.displacement_bound @ dq))
+        return float(np.max(self.robot.displacement_bound @ self._plan_now()["dq"]))
 
     def _velocity_cap(self) -> float:
-        dq = np.abs(self.motions[self.motion].trajectory(self.weights, [self.phase], 1)[0])
-        return float(np.min(self.robot.velocity_limit / np.maximum(dq, 1e-12)))
+        return float(np.min(self.robot.velocity_limit / np.maximum(self._plan_now()["dq"], 1e-12)))
 
     def _phase_accel(self) -> float:
         """Phase acceleration (1/s^2) the joint acceleration limits allow here."""
-        dq = np.abs(self.motions[self.motion].trajectory(self.weights, [self.phase], 1)[0])
-        return float(np.min(self.robot.acceleration_limit / np.maximum(dq, 1e-12)))
+        return float(np.min(self.robot.acceleration_limit / np.maximum(self._plan_now()["dq"], 1e-12)))
 
     def _advance(self, desired: float, dt: float, smooth: bool = False) -> None:
         """Move the phase over ``dt`` toward ``desired``: speeding up within the joint
