@@ -96,9 +96,10 @@ def _read_urdf(path: Path) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def _srdf_disabled_pairs(path: Path | None) -> set[frozenset[str]]:
+def _srdf_disabled_pairs(path: Path | None) -> set[frozenset[str]] | None:
+    """Body pairs the SRDF disables; None without an SRDF."""
     if path is None:
-        return set()
+        return None
     try:
         root = ET.parse(path).getroot()
     except FileNotFoundError:
@@ -221,7 +222,9 @@ class Robot:
         self._engine = self.capsule_clearance if collision == "capsules" else self.mesh_clearance
         self.body_names = self._engine.body_names
         self.enclosure = tuple(enclosure)
-        self.self_pairs = self._self_pairs(disabled_pairs)
+        self.self_pairs = self._self_pairs(disabled_pairs or set())
+        if disabled_pairs is None:  # no SRDF: leave out the pairs that touch by construction
+            self.self_pairs = self._without_structural_contacts(self.self_pairs)
         self.displacement_bound = self._displacement_bound()
 
     # ------------------------------------------------------------ construction
@@ -404,20 +407,45 @@ class Robot:
         Returns (distance in m, (body, body)); (inf, None) without pairs.
         """
         q = self.check_q(q)
+        dist = self._pair_distances(q, self.self_pairs)
+        if not len(dist):
+            return float("inf"), None
+        k = int(np.argmin(dist))
+        names = self.capsule_clearance.body_names
+        i, j = self.self_pairs[k]
+        return float(dist[k]), (names[i], names[j])
+
+    def _pair_distances(self, q, pairs) -> np.ndarray:
+        """Capsule distance (Coal, signed) of each body pair at ``q``, (len(pairs),)."""
         a, b = self.capsule_clearance.world_segments(q)
         start = self.capsule_clearance.body_start
         req, res = coal.DistanceRequest(), coal.DistanceResult()
         req.enable_signed_distance = True
-        best, pair = np.inf, None
         shapes = [_capsule_shape(a[p], b[p], cap.radius) for p, cap in enumerate(self.capsule_clearance.capsules)]
-        for i, j in self.self_pairs:
+        out = np.full(len(pairs), np.inf)
+        for k, (i, j) in enumerate(pairs):
             for p in range(start[i], start[i + 1]):
                 for r in range(start[j], start[j + 1]):
                     res.clear()
-                    d = coal.distance(shapes[p][0], shapes[p][1], shapes[r][0], shapes[r][1], req, res)
-                    if d < best:
-                        best, pair = d, (self.capsule_clearance.body_names[i], self.capsule_clearance.body_names[j])
-        return float(best), pair
+                    out[k] = min(out[k], coal.distance(shapes[p][0], shapes[p][1], shapes[r][0], shapes[r][1],
+                                                       req, res))
+        return out
+
+    def _without_structural_contacts(self, pairs, samples: int = 60) -> tuple[tuple[int, int], ...]:
+        """``pairs`` without those whose capsules touch at the home pose or in most of
+        ``samples`` random poses (seeded): without an SRDF, these are pairs that overlap
+        by construction (a link's capsule reaching into its neighbour's), as MoveIt's
+        setup assistant disables "default" and "always" colliding pairs."""
+        if not pairs:
+            return pairs
+        rng = np.random.default_rng(0)
+        lo, hi = np.maximum(self.lower, -np.pi), np.minimum(self.upper, np.pi)
+        touching = self._pair_distances(self.home, pairs) < 0.0
+        hits = np.zeros(len(pairs))
+        for _ in range(samples):
+            hits += self._pair_distances(rng.uniform(lo, hi), pairs) < 0.0
+        keep = ~touching & (hits < 0.5 * samples)
+        return tuple(p for p, k in zip(pairs, keep, strict=True) if k)
 
     def _displacement_bound(self) -> np.ndarray:
         """(n_bodies, nq) lever arms ``rho``: any point of body b moves at most
