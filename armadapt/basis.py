@@ -66,6 +66,39 @@ class RBFBasis:
         _rbf_kernel(z1, self.centers, float(self.width), int(derivative), out)
         return out[0] if scalar else out
 
+    def with_derivatives(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Basis values and their first and second phase derivatives at phases ``z``,
+        each (len(z), N), from one pass."""
+        z1 = np.ascontiguousarray(np.asarray(z, dtype=float).reshape(-1))
+        out = np.empty((3, len(z1), len(self.centers)))
+        _rbf_all(z1, self.centers, float(self.width), out)
+        return out[0], out[1], out[2]
+
+    def derivative_bound(self, order: int) -> np.ndarray:
+        """``B_n >= max_z |phi_n^(order)(z)|`` over [0, 1], per basis function (N,).
+
+        Orders 0-2 are sampled from the analytic derivatives, order 3 by central
+        differences of the second (step 1e-5, error ~1e-9 relative), on 4001 phases;
+        the grid maximum is grown by 2 % for what falls between samples (these are
+        smooth functions whose peaks are a few hundredths of a phase wide). With
+        ``sum_n phi_n^(k) = 0`` for k >= 1, ``|q^(k)(z)| <= sum_n B_n |w_n - c|`` for any
+        constant ``c``: a bound on a joint's derivative between any samples.
+        """
+        if order not in (0, 1, 2, 3):
+            raise InputError(f"derivative bound order must be 0-3, got {order!r}")
+        key = (tuple(self.centers.tolist()), self.width, order)
+        cached = _BOUNDS.get(key)
+        if cached is None:
+            z = np.linspace(0.0, 1.0, 4001)
+            if order < 3:
+                values = self(z, order)
+            else:
+                step = 1e-5
+                values = (self(z + step, 2) - self(z - step, 2)) / (2.0 * step)
+            cached = _BOUNDS[key] = 1.02 * np.abs(values).max(axis=0)
+            cached.setflags(write=False)
+        return cached
+
     def reference(self, z, derivative: int = 0) -> np.ndarray:
         """The same values computed with plain numpy (the test reference of the kernel)."""
         z2 = np.atleast_1d(np.asarray(z, dtype=float))[:, None]
@@ -82,6 +115,9 @@ class RBFBasis:
         b2 = (d * d / (h * h) - 1.0 / h) * b
         s2 = b2.sum(axis=1, keepdims=True)
         return b2 / s - (2.0 * b1 * s1 + b * s2) / (s * s) + 2.0 * b * s1 * s1 / (s * s * s)
+
+
+_BOUNDS: dict = {}  # derivative bounds per (centres, width, order), see RBFBasis.derivative_bound
 
 
 @numba.njit(cache=True, nogil=True)
@@ -112,6 +148,30 @@ def _rbf_kernel(z, centers, h, derivative, out):  # pragma: no cover - compiled
             else:
                 out[t, i] = (b2[i] / s - (2.0 * b1[i] * s1 + b[i] * s2) / (s * s)
                              + 2.0 * b[i] * s1 * s1 / (s * s * s))
+
+
+@numba.njit(cache=True, nogil=True)
+def _rbf_all(z, centers, h, out):  # pragma: no cover - compiled
+    """``out[k]`` = the k-th phase derivative of the normalised RBFs (k = 0, 1, 2)."""
+    n = centers.shape[0]
+    b = np.empty(n)
+    b1 = np.empty(n)
+    b2 = np.empty(n)
+    for t in range(z.shape[0]):
+        s = s1 = s2 = 0.0
+        for i in range(n):
+            d = z[t] - centers[i]
+            bi = np.exp(-0.5 * d * d / h)
+            b[i] = bi
+            b1[i] = -d / h * bi
+            b2[i] = (d * d / (h * h) - 1.0 / h) * bi
+            s += bi
+            s1 += b1[i]
+            s2 += b2[i]
+        for i in range(n):
+            out[0, t, i] = b[i] / s
+            out[1, t, i] = b1[i] / s - b[i] * s1 / (s * s)
+            out[2, t, i] = b2[i] / s - (2.0 * b1[i] * s1 + b[i] * s2) / (s * s) + 2.0 * b[i] * s1 * s1 / (s * s * s)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -182,24 +182,40 @@ class CapsuleClearance:
         return TrajectoryClearance(dist, jac if jacobian else None, active)
 
     def nearest(self, q, centers, radii, k: int = 3, jacobian: bool = True, activation: float = np.inf,
-                ) -> NearestClearance:
+                groups: SphereGroups | None = None, bodies: np.ndarray | None = None) -> NearestClearance:
         """The ``k`` nearest spheres of every body at each configuration, with Jacobians.
 
         Like :meth:`evaluate`, but keeps only the ``k`` smallest distances per
         (configuration, body) and computes Jacobians for those alone: a trajectory
         against a particle cloud needs the worst few pairs of each body, not all of them.
+
+        ``groups``: the spheres of each configuration in consecutive groups (e.g. the
+        particles of one forecast step) with bounding balls; a group whose ball is
+        farther from a body's bounding sphere than ``activation``, or than the body's k-th
+        nearest sphere found so far, is skipped whole. Results are the same.
+        ``bodies`` (K, B) bool: evaluate only these (configuration, body) pairs; the
+        others report no sphere (inf).
         """
         q2 = np.ascontiguousarray(np.atleast_2d(np.asarray(q, dtype=float)))
         c, r = as_spheres(centers, radii, len(q2))
         rots, origins = self.chain.forward(q2)
-        n_conf = len(q2)
+        n_conf, n_sph = c.shape[:2]
+        if groups is None:  # one group per configuration, never skipped
+            groups = SphereGroups(max(n_sph, 1), np.zeros((n_conf, 1, 3)), np.full((n_conf, 1), np.inf))
+        if groups.centre.shape[0] != n_conf:
+            raise InputError(f"sphere groups are for {groups.centre.shape[0]} configurations, not {n_conf}")
+        if bodies is None:
+            bodies = np.ones((n_conf, self.n_bodies), dtype=np.bool_)
+        elif np.shape(bodies) != (n_conf, self.n_bodies):
+            raise InputError(f"body mask must have shape ({n_conf}, {self.n_bodies}), got {np.shape(bodies)}")
         dist = np.full((n_conf, self.n_bodies, k), np.inf)
         index = np.full((n_conf, self.n_bodies, k), -1, dtype=np.int64)
         jac = np.zeros((n_conf, self.n_bodies, k, self.chain.nq))
         ch = self.chain
         capsule_sphere_nearest(
             rots, origins, self.prim_a, self.prim_b, self.prim_r, self.body_start, self.body_joint,
-            self.body_centre, self.body_radius, c, r, float(activation), jacobian,
+            self.body_centre, self.body_radius, c, r, groups.centre, groups.radius, groups.size,
+            np.ascontiguousarray(bodies, dtype=np.bool_), float(activation), jacobian,
             ch.parent, ch.axis, ch.kind, ch.q_index, dist, index, jac,
         )
         return NearestClearance(dist, index, jac if jacobian else None)
@@ -224,7 +240,7 @@ class CapsuleClearance:
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _place_body(rot, org, prim_a, prim_b, start, stop, centre, wa, wb):  # pragma: no cover - compiled
+def place_body(rot, org, prim_a, prim_b, start, stop, centre, wa, wb):  # pragma: no cover - compiled
     """World end points of a body's capsules ``start:stop`` into ``wa``/``wb``; returns
     the world position of the body's bounding-sphere centre."""
     for p in range(start, stop):
@@ -237,7 +253,7 @@ def _place_body(rot, org, prim_a, prim_b, start, stop, centre, wa, wb):  # pragm
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _distance_jacobian(rots, origins, joint, cx, cy, cz, nx, ny, nz, parent, axis, kind, q_index,
+def distance_jacobian(rots, origins, joint, cx, cy, cz, nx, ny, nz, parent, axis, kind, q_index,
                        out):  # pragma: no cover - compiled
     """``out[q] = dd/dq = -n . J_p`` for the witness point c on a body moved by ``joint``
     (and its ancestors): revolute ``J_p = a x (c - o)``, prismatic ``J_p = a``, with the
@@ -276,7 +292,7 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
         for b in range(n_body):
             j = body_joint[b]
             start, stop = body_start[b], body_start[b + 1]
-            bc0, bc1, bc2 = _place_body(rots[k, j], origins[k, j], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
+            bc0, bc1, bc2 = place_body(rots[k, j], origins[k, j], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
             for s in range(n_sph):
                 px, py, pz = centers[k, s, 0], centers[k, s, 1], centers[k, s, 2]
                 lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_radius[b] - radii[k, s]
@@ -308,17 +324,123 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
                 dist[k, b, s] = best
                 active[k, b, s] = True
                 if want_jac:
-                    _distance_jacobian(rots[k], origins[k], j, cx, cy, cz, nx, ny, nz, parent, axis, kind, q_index,
+                    distance_jacobian(rots[k], origins[k], j, cx, cy, cz, nx, ny, nz, parent, axis, kind, q_index,
                                        jac[k, b, s])
 
 
+@dataclass(frozen=True, eq=False)
+class SphereGroups:
+    """Consecutive groups of ``size`` spheres per configuration with their bounding balls:
+    ``centre`` (K, G, 3), ``radius`` (K, G) (see :meth:`CapsuleClearance.nearest`)."""
+
+    size: int
+    centre: np.ndarray
+    radius: np.ndarray
+
+    @classmethod
+    def of(cls, centers, radii, size: int) -> SphereGroups:
+        c, r = as_spheres(centers, radii, np.shape(centers)[0] if np.ndim(centers) == 3 else None)
+        size = max(int(size), 1)
+        n_group = -(-c.shape[1] // size)
+        centre = np.empty((c.shape[0], n_group, 3))
+        radius = np.empty((c.shape[0], n_group))
+        _group_bounds(c, r, size, centre, radius)
+        return cls(size, centre, radius)
+
+    def take(self, index) -> SphereGroups:
+        """The groups of configurations ``index`` (e.g. repeated for finer samples)."""
+        return SphereGroups(self.size, np.ascontiguousarray(self.centre[index]),
+                            np.ascontiguousarray(self.radius[index]))
+
+
 @numba.njit(cache=True, nogil=True)
-def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
-                           centers, radii, activation, want_jac, parent, axis, kind, q_index,
-                           dist, index, jac):  # pragma: no cover - compiled
-    """Fill ``dist``/``index``/``jac`` (K, B, k[, nq]) with each body's k nearest spheres."""
-    n_conf = centers.shape[0]
+def _group_bounds(centers, radii, size, centre, radius):  # pragma: no cover - compiled
+    """Per configuration and group: the middle of the group's box and the radius that
+    reaches every sphere of the group from it."""
     n_sph = centers.shape[1]
+    for k in range(centers.shape[0]):
+        for g in range(centre.shape[1]):
+            lo, hi = g * size, min((g + 1) * size, n_sph)
+            for r in range(3):
+                a, b = np.inf, -np.inf
+                for s in range(lo, hi):
+                    a, b = min(a, centers[k, s, r]), max(b, centers[k, s, r])
+                centre[k, g, r] = 0.5 * (a + b)
+            reach = 0.0
+            for s in range(lo, hi):
+                d = np.sqrt((centers[k, s, 0] - centre[k, g, 0]) ** 2 + (centers[k, s, 1] - centre[k, g, 1]) ** 2
+                            + (centers[k, s, 2] - centre[k, g, 2]) ** 2) + radii[k, s]
+                reach = max(reach, d)
+            radius[k, g] = reach
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def body_nearest(wa, wb, prim_r, start, stop, bc0, bc1, bc2, body_r, centers, radii, group_centre, group_radius,
+                 group_size, activation, dist, index, keep_c, keep_n):  # pragma: no cover - compiled
+    """The k nearest of ``centers``/``radii`` (S, 3), (S,) to one placed body (capsules
+    ``start:stop`` with world end points ``wa``/``wb``, bounding sphere ``bc``/``body_r``),
+    merged into the sorted ``dist``/``index`` (k,) with witness points ``keep_c`` and
+    normals ``keep_n`` (k, 3). Groups of ``group_size`` spheres whose bounding balls
+    (``group_centre``/``group_radius``) cannot hold a nearer one are skipped whole."""
+    n_sph = centers.shape[0]
+    n_keep = dist.shape[0]
+    skip_to = 0
+    for s in range(n_sph):
+        if s % group_size == 0:  # a new group: skip it whole if it cannot matter
+            g = s // group_size
+            gx, gy, gz = group_centre[g, 0], group_centre[g, 1], group_centre[g, 2]
+            bound = np.sqrt((gx - bc0) ** 2 + (gy - bc1) ** 2 + (gz - bc2) ** 2) - body_r - group_radius[g]
+            skip_to = (g + 1) * group_size if bound > activation or bound >= dist[n_keep - 1] else s
+        if s < skip_to:
+            continue
+        px, py, pz = centers[s, 0], centers[s, 1], centers[s, 2]
+        lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_r - radii[s]
+        if lower > activation or lower >= dist[n_keep - 1]:
+            continue
+        # the nearest of the body's capsules: witness point c on its axis, normal n toward p
+        best = np.inf
+        cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
+        for p in range(start, stop):
+            abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
+            denom = abx * abx + aby * aby + abz * abz
+            t = 0.0
+            if denom > 1e-24:
+                t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
+                t = min(max(t, 0.0), 1.0)
+            qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
+            dx, dy, dz = px - qx, py - qy, pz - qz
+            norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+            d = norm - prim_r[p] - radii[s]
+            if d < best:
+                best = d
+                cx, cy, cz = qx, qy, qz
+                if norm > 1e-12:
+                    nx, ny, nz = dx / norm, dy / norm, dz / norm
+                else:  # centre on the segment: any normal orthogonal to it
+                    nx, ny, nz = _orthogonal(abx, aby, abz)
+        if best >= dist[n_keep - 1]:
+            continue
+        slot = n_keep - 1  # insertion into the sorted keep list
+        while slot > 0 and dist[slot - 1] > best:
+            dist[slot] = dist[slot - 1]
+            index[slot] = index[slot - 1]
+            for r in range(3):
+                keep_c[slot, r] = keep_c[slot - 1, r]
+                keep_n[slot, r] = keep_n[slot - 1, r]
+            slot -= 1
+        dist[slot] = best
+        index[slot] = s
+        keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2] = cx, cy, cz
+        keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2] = nx, ny, nz
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
+                           centers, radii, group_centre, group_radius, group_size, body_mask, activation, want_jac,
+                           parent, axis, kind, q_index, dist, index, jac):  # pragma: no cover - compiled
+    """Fill ``dist``/``index``/``jac`` (K, B, k[, nq]) with each body's k nearest spheres
+    (:func:`body_nearest` for each configuration and body)."""
+    n_conf = centers.shape[0]
     n_body = body_joint.shape[0]
     n_keep = dist.shape[2]
     wa = np.empty((prim_r.shape[0], 3))
@@ -327,54 +449,19 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
     keep_n = np.empty((n_keep, 3))
     for k in range(n_conf):
         for b in range(n_body):
+            if not body_mask[k, b]:
+                continue
             j = body_joint[b]
             start, stop = body_start[b], body_start[b + 1]
-            bc0, bc1, bc2 = _place_body(rots[k, j], origins[k, j], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
-            for s in range(n_sph):
-                px, py, pz = centers[k, s, 0], centers[k, s, 1], centers[k, s, 2]
-                lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_radius[b] - radii[k, s]
-                if lower > activation or lower >= dist[k, b, n_keep - 1]:
-                    continue
-                # the nearest of the body's capsules: witness point c on its axis, normal n toward p
-                best = np.inf
-                cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
-                for p in range(start, stop):
-                    abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
-                    denom = abx * abx + aby * aby + abz * abz
-                    t = 0.0
-                    if denom > 1e-24:
-                        t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
-                        t = min(max(t, 0.0), 1.0)
-                    qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
-                    dx, dy, dz = px - qx, py - qy, pz - qz
-                    norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-                    d = norm - prim_r[p] - radii[k, s]
-                    if d < best:
-                        best = d
-                        cx, cy, cz = qx, qy, qz
-                        if norm > 1e-12:
-                            nx, ny, nz = dx / norm, dy / norm, dz / norm
-                        else:  # centre on the segment: any normal orthogonal to it
-                            nx, ny, nz = _orthogonal(abx, aby, abz)
-                if best >= dist[k, b, n_keep - 1]:
-                    continue
-                slot = n_keep - 1  # insertion into the sorted keep list
-                while slot > 0 and dist[k, b, slot - 1] > best:
-                    dist[k, b, slot] = dist[k, b, slot - 1]
-                    index[k, b, slot] = index[k, b, slot - 1]
-                    for r in range(3):
-                        keep_c[slot, r] = keep_c[slot - 1, r]
-                        keep_n[slot, r] = keep_n[slot - 1, r]
-                    slot -= 1
-                dist[k, b, slot] = best
-                index[k, b, slot] = s
-                keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2] = cx, cy, cz
-                keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2] = nx, ny, nz
+            bc0, bc1, bc2 = place_body(rots[k, j], origins[k, j], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
+            body_nearest(wa, wb, prim_r, start, stop, bc0, bc1, bc2, body_radius[b], centers[k], radii[k],
+                         group_centre[k], group_radius[k], group_size, activation, dist[k, b], index[k, b],
+                         keep_c, keep_n)
             if want_jac:
                 for slot in range(n_keep):
                     if index[k, b, slot] < 0:
                         break
-                    _distance_jacobian(rots[k], origins[k], j, keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2],
+                    distance_jacobian(rots[k], origins[k], j, keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2],
                                        keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2], parent, axis, kind,
                                        q_index, jac[k, b, slot])
 

@@ -105,51 +105,56 @@ class JointChain:
 @numba.njit(cache=True, nogil=True)
 def fk_batch(q, parent, rot, trans, axis, kind, q_index, rots, origins):  # pragma: no cover - compiled
     """Fill ``rots`` (K, nj, 3, 3) and ``origins`` (K, nj, 3) for configurations ``q`` (K, nq)."""
-    n_conf = q.shape[0]
-    nj = parent.shape[0]
     motion = np.empty((3, 3))
     local = np.empty((3, 3))
-    for k in range(n_conf):
+    for k in range(q.shape[0]):
+        fk_one(q[k], parent, rot, trans, axis, kind, q_index, rots[k], origins[k], motion, local)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def fk_one(q, parent, rot, trans, axis, kind, q_index, rots, origins, motion, local):  # pragma: no cover - compiled
+    """World rotations (nj, 3, 3) and origins (nj, 3) of every joint at one configuration
+    (``motion`` and ``local`` are 3 x 3 scratch arrays)."""
+    nj = parent.shape[0]
+    for r in range(3):
+        for c in range(3):
+            rots[0, r, c] = 1.0 if r == c else 0.0
+        origins[0, r] = 0.0
+    for i in range(1, nj):
+        par = parent[i]
+        qi = q[q_index[i]]
+        ax, ay, az = axis[i, 0], axis[i, 1], axis[i, 2]
+        shift0, shift1, shift2 = 0.0, 0.0, 0.0
+        if kind[i] == 0:
+            s, cth = np.sin(qi), np.cos(qi)
+            v = 1.0 - cth
+            motion[0, 0] = cth + ax * ax * v
+            motion[0, 1] = ax * ay * v - az * s
+            motion[0, 2] = ax * az * v + ay * s
+            motion[1, 0] = ay * ax * v + az * s
+            motion[1, 1] = cth + ay * ay * v
+            motion[1, 2] = ay * az * v - ax * s
+            motion[2, 0] = az * ax * v - ay * s
+            motion[2, 1] = az * ay * v + ax * s
+            motion[2, 2] = cth + az * az * v
+        else:
+            for r in range(3):
+                for c in range(3):
+                    motion[r, c] = 1.0 if r == c else 0.0
+            shift0, shift1, shift2 = ax * qi, ay * qi, az * qi
+        # local = rot_i @ motion ; local translation = trans_i + rot_i @ shift
         for r in range(3):
             for c in range(3):
-                rots[k, 0, r, c] = 1.0 if r == c else 0.0
-            origins[k, 0, r] = 0.0
-        for i in range(1, nj):
-            par = parent[i]
-            qi = q[k, q_index[i]]
-            ax, ay, az = axis[i, 0], axis[i, 1], axis[i, 2]
-            shift0, shift1, shift2 = 0.0, 0.0, 0.0
-            if kind[i] == 0:
-                s, cth = np.sin(qi), np.cos(qi)
-                v = 1.0 - cth
-                motion[0, 0] = cth + ax * ax * v
-                motion[0, 1] = ax * ay * v - az * s
-                motion[0, 2] = ax * az * v + ay * s
-                motion[1, 0] = ay * ax * v + az * s
-                motion[1, 1] = cth + ay * ay * v
-                motion[1, 2] = ay * az * v - ax * s
-                motion[2, 0] = az * ax * v - ay * s
-                motion[2, 1] = az * ay * v + ax * s
-                motion[2, 2] = cth + az * az * v
-            else:
-                for r in range(3):
-                    for c in range(3):
-                        motion[r, c] = 1.0 if r == c else 0.0
-                shift0, shift1, shift2 = ax * qi, ay * qi, az * qi
-            # local = rot_i @ motion ; local translation = trans_i + rot_i @ shift
-            for r in range(3):
-                for c in range(3):
-                    local[r, c] = rot[i, r, 0] * motion[0, c] + rot[i, r, 1] * motion[1, c] + rot[i, r, 2] * motion[2, c]
-            lt0 = trans[i, 0] + rot[i, 0, 0] * shift0 + rot[i, 0, 1] * shift1 + rot[i, 0, 2] * shift2
-            lt1 = trans[i, 1] + rot[i, 1, 0] * shift0 + rot[i, 1, 1] * shift1 + rot[i, 1, 2] * shift2
-            lt2 = trans[i, 2] + rot[i, 2, 0] * shift0 + rot[i, 2, 1] * shift1 + rot[i, 2, 2] * shift2
-            for r in range(3):
-                origins[k, i, r] = (origins[k, par, r] + rots[k, par, r, 0] * lt0 + rots[k, par, r, 1] * lt1
-                                    + rots[k, par, r, 2] * lt2)
-            for r in range(3):
-                for c in range(3):
-                    rots[k, i, r, c] = (rots[k, par, r, 0] * local[0, c] + rots[k, par, r, 1] * local[1, c]
-                                        + rots[k, par, r, 2] * local[2, c])
+                local[r, c] = rot[i, r, 0] * motion[0, c] + rot[i, r, 1] * motion[1, c] + rot[i, r, 2] * motion[2, c]
+        lt0 = trans[i, 0] + rot[i, 0, 0] * shift0 + rot[i, 0, 1] * shift1 + rot[i, 0, 2] * shift2
+        lt1 = trans[i, 1] + rot[i, 1, 0] * shift0 + rot[i, 1, 1] * shift1 + rot[i, 1, 2] * shift2
+        lt2 = trans[i, 2] + rot[i, 2, 0] * shift0 + rot[i, 2, 1] * shift1 + rot[i, 2, 2] * shift2
+        for r in range(3):
+            origins[i, r] = origins[par, r] + rots[par, r, 0] * lt0 + rots[par, r, 1] * lt1 + rots[par, r, 2] * lt2
+        for r in range(3):
+            for c in range(3):
+                rots[i, r, c] = (rots[par, r, 0] * local[0, c] + rots[par, r, 1] * local[1, c]
+                                 + rots[par, r, 2] * local[2, c])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -69,7 +69,8 @@ class Prediction:
 
     def step_window(self, t_start: float, t_end: float) -> slice:
         """The steps whose sampling intervals ``[t_s - dt/2, t_s + dt/2]`` meet
-        ``[t_start, t_end]`` (the steps that describe the hand during that time)."""
+        ``[t_start, t_end]`` (the steps that describe the hand during that time); the
+        first step also stands for the time from ``t0`` to it."""
         lo, hi = self.step_windows(np.array([t_start]), np.array([t_end]))
         return slice(int(lo[0]), int(hi[0]))
 
@@ -80,8 +81,10 @@ class Prediction:
             zeros = np.zeros(len(t_start), dtype=np.int64)
             return zeros, zeros
         dt = self.times[1] - self.times[0] if n > 1 else self.times[0] - self.t0
+        lower = self.times - 0.5 * dt
+        lower[0] = min(lower[0], self.t0)
         lo = np.minimum(np.searchsorted(self.times + 0.5 * dt, t_start, side="left"), n)
-        hi = np.minimum(np.searchsorted(self.times - 0.5 * dt, t_end, side="right"), n)
+        hi = np.minimum(np.searchsorted(lower, t_end, side="right"), n)
         return lo, np.maximum(hi, lo)
 
     def all_points(self) -> np.ndarray:
