@@ -1,16 +1,24 @@
-"""Spatial deformation, checked densely (10x the waypoints) with the mesh model."""
+"""Spatial deformation, checked densely (10x the waypoints) with the mesh model.
+
+Solves run on the modelled clock (deterministic: no test depends on the machine's
+speed); "the default budget" is the default 10 ms of modelled time.
+"""
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import armadapt as aa
 from armadapt.adapt.reference import solve_slsqp
 from armadapt.adapt.spatial import SpatialDeformer
 from armadapt.bench.crossing import _reach, crossing_prediction, crossing_scenes
+from armadapt.bench.obstacles import obstacle_case, taught_motion
 from helpers import dense_clearance
 
 MARGIN = 0.10
 SLACK = 1e-3  # the capsules hold the meshes to within this (robot tests)
+MODELLED = {"clock": "modelled"}
 
 
 @pytest.fixture(scope="module")
@@ -20,20 +28,30 @@ def promp():
 
 @pytest.fixture(scope="module")
 def deformer(panda, promp):
-    # a generous budget: tests check results, not speed (the bench does)
-    return SpatialDeformer(panda, promp, margin=MARGIN, time_budget=5.0, max_iterations=40)
+    return SpatialDeformer(panda, promp, margin=MARGIN, **MODELLED)
+
+
+@pytest.fixture(scope="module")
+def free(panda, promp):
+    """The paper's free end (no goal kept)."""
+    return SpatialDeformer(panda, promp, margin=MARGIN, goal_tolerance=None, **MODELLED)
 
 
 def _ee_path(panda, promp, n=61):
     return panda.tool_position(promp.mean(np.linspace(0, 1, n)))
 
 
-def _assert_safe(panda_mesh, promp, d, phase, rate, pred):
-    dense = dense_clearance(panda_mesh, promp, d.weights, phase, rate, pred)
+def _assert_safe(robot_mesh, promp, d, phase, rate, pred):
+    dense = dense_clearance(robot_mesh, promp, d.weights, phase, rate, pred)
     assert d.status == "deformed"
     assert d.min_clearance >= MARGIN - 1e-9
     assert dense.min() >= MARGIN - SLACK
     return dense
+
+
+def _end_error(promp, d, goal=None):
+    goal = promp.mean([1.0])[0] if goal is None else goal
+    return np.abs(promp.trajectory(d.weights, [1.0])[0] - goal)
 
 
 def test_static_sphere_on_the_end_effector_path(panda, panda_mesh, promp, deformer):
@@ -43,9 +61,10 @@ def test_static_sphere_on_the_end_effector_path(panda, panda_mesh, promp, deform
     assert before.min() < MARGIN - 0.05  # the taught motion runs into it
     d = deformer.solve(0.0, promp.mu_w, pred, rate)
     _assert_safe(panda_mesh, promp, d, 0.0, rate, pred)
+    assert np.all(_end_error(promp, d) <= deformer.goal_tolerances(deformer.mean_goal) + 1e-6)  # and arrives
 
 
-def test_sphere_near_the_elbow_only(panda, panda_mesh, promp, deformer):
+def test_sphere_near_the_elbow_only_on_the_pick_and_place_motion(panda, panda_mesh, promp, deformer):
     rate = 1.0 / promp.duration
     centre = np.array([-0.2, 0.06, 0.74])  # behind the elbow as it swings over the base
     assert np.linalg.norm(_ee_path(panda, promp) - centre, axis=1).min() > 0.6
@@ -58,7 +77,33 @@ def test_sphere_near_the_elbow_only(panda, panda_mesh, promp, deformer):
     _assert_safe(panda_mesh, promp, d, 0.0, rate, pred)
 
 
-def test_particle_cloud_crossing_over_time(panda, panda_mesh, promp, deformer):
+# (link, seed, largest joint move of the generated motion, tool distance): generated
+# elbow cases (the generator turns most candidates down, see armadapt.bench.obstacles)
+ELBOWS = {"xarm7": ("link4", 34, 1.8, 0.25), "ur5": ("forearm_link", 20, 1.5, 0.3)}
+
+
+@pytest.mark.parametrize("arm", sorted(ELBOWS))
+def test_an_elbow_only_sphere_is_cleared_in_the_default_budget(robots, arm):
+    """A sphere that only the elbow meets (the tool stays 25-30 cm away), on a motion
+    generated for the arm, with a detour verified on the mesh model: found in the
+    default budget, and safe on the mesh model at every one of 300 phases. (The panda's
+    case is the pick-and-place motion's, above.)"""
+    link, seed, move, away = ELBOWS[arm]
+    robot = robots[arm]
+    mesh = robot.with_collision("mesh")
+    promp = taught_motion(robot, np.random.default_rng(seed), max_move=move)
+    case = obstacle_case(arm, robot, mesh, promp, robot.body_names.index(link), np.random.default_rng(seed),
+                         tool_away=away, attempts=80)
+    assert case is not None
+    centre = case.prediction.points[0, 0]
+    tool = robot.tool_position(promp.mean(np.linspace(0, 1, 100)))
+    assert np.linalg.norm(tool - centre, axis=1).min() - case.prediction.radius > away - 0.15  # the tool is far
+    rate = 1.0 / promp.duration
+    d = SpatialDeformer(robot, promp, **MODELLED).solve(case.phase, promp.mu_w, case.prediction, rate)
+    _assert_safe(mesh, promp, d, case.phase, rate, case.prediction)
+
+
+def test_particle_cloud_crossing_over_time(panda, panda_mesh, promp, free):
     rate = 1.0 / promp.duration
     path = crossing_scenes(promp, panda, 3, seed=5)[1]
     rng = np.random.default_rng(7)
@@ -68,7 +113,7 @@ def test_particle_cloud_crossing_over_time(panda, panda_mesh, promp, deformer):
     assert pred.points.shape == (20, 50, 3)
     before = dense_clearance(panda, promp, promp.mu_w, phase, rate, pred)  # the model the deformer keeps
     assert before.min() < MARGIN
-    d = deformer.solve(phase, promp.mu_w, pred, rate)
+    d = free.solve(phase, promp.mu_w, pred, rate)
     _assert_safe(panda_mesh, promp, d, phase, rate, pred)
 
 
@@ -86,27 +131,55 @@ def test_constraints_are_time_indexed(panda, promp, deformer):
     t0 = phase * promp.duration
     pred = crossing_prediction(t0, lambda t: point + across * _reach(t - t0), np.random.default_rng(7))
     d = deformer.solve(phase, promp.mu_w, pred, rate)
-    assert d.status == "clear"
+    assert d.status == "clear" and d.iterations == 0
     frozen = aa.Prediction(pred.t0, pred.times, np.broadcast_to(pred.all_points(), (20, 1000, 3)), pred.radius)
     assert deformer.problem(phase, promp.mu_w, frozen, rate).evaluate(promp.mu_w).violation > 0.05
 
 
-def test_continuity_and_limits_hold_everywhere(panda, promp, deformer):
+def test_continuity_and_limits_hold_everywhere(panda, promp, free):
     rate = 1.0 / promp.duration
     phase = 0.3
     pred = aa.Prediction.static(_ee_path(panda, promp)[36] + [0.0, 0.0, -0.08], 0.08, t0=1.0, horizon=3.0)
-    d = deformer.solve(phase, promp.mu_w, pred, rate)
+    d = free.solve(phase, promp.mu_w, pred, rate)
     assert d.status == "deformed"
-    wm = promp.weight_matrix(d.weights)
-    assert np.abs(promp.trajectory(d.weights, [phase]) - promp.mean([phase])).max() <= 1e-3 + 1e-6
+    assert np.abs(promp.trajectory(d.weights, [phase]) - promp.mean([phase])).max() <= 1e-4 + 1e-6
     assert (np.abs(promp.trajectory(d.weights, [phase], 1) - promp.mean_velocity([phase])).max() * rate
-            <= 1e-2 + 1e-6)
+            <= 1e-3 + 1e-6)
     z = np.linspace(phase, 1.0, 1000)
     q = promp.trajectory(d.weights, z)
     qd = promp.trajectory(d.weights, z, 1) * rate
     assert np.all(q >= panda.lower) and np.all(q <= panda.upper)
     assert np.all(np.abs(qd) <= panda.velocity_limit)
-    assert wm.shape == (7, 7)
+
+
+def test_a_plan_returns_to_the_taught_motion_once_the_person_has_gone(panda, promp, deformer):
+    """Deformed around a hand at the start; the hand goes; over the replans that follow
+    (every 50 ms, each executing what the last returned) the rest of the motion comes
+    back to the taught one and still arrives."""
+    rate = 1.0 / promp.duration
+    hand = aa.Prediction.static(_ee_path(panda, promp)[30] + [0, 0, -0.1], 0.08, horizon=1.2, dt=0.05)
+    d = deformer.solve(0.0, promp.mu_w, hand, rate)
+    assert d.status == "deformed"
+    z_check = np.linspace(0.3, 1.0, 50)
+    taught = panda.tool_position(promp.mean(z_check))
+    away = np.linalg.norm(panda.tool_position(promp.trajectory(d.weights, z_check)) - taught, axis=1).max()
+    assert away > 0.03  # the deformation is real
+    weights, t = np.array(d.weights), 0.0
+    statuses = []
+    while t * rate < 0.3:
+        t += 0.05
+        nobody = aa.Prediction.static([3.0, 3.0, 3.0], 0.08, t0=t, horizon=1.0)
+        r = deformer.solve(t * rate, weights, nobody, rate)
+        statuses.append(r.status)
+        weights = np.array(r.weights)
+    assert statuses[0] == "deformed"  # back toward the taught motion at once
+    assert "clear" in statuses  # and left alone once it is that motion (within 1 mrad)
+    z_rest = np.linspace(t * rate, 1.0, 60)
+    gap = np.linalg.norm(panda.tool_position(promp.trajectory(weights, z_rest)) - panda.tool_position(
+        promp.mean(z_rest)), axis=1)
+    assert gap.max() <= 0.01
+    end = promp.trajectory(weights, [1.0])[0] - promp.mean([1.0])[0]
+    assert np.all(np.abs(end) <= deformer.goal_tolerances(deformer.mean_goal) + 1e-6)
 
 
 def test_diag_deviates_less_than_full_away_from_the_obstacle(panda, promp):
@@ -114,8 +187,8 @@ def test_diag_deviates_less_than_full_away_from_the_obstacle(panda, promp):
     pred = aa.Prediction.static(_ee_path(panda, promp)[30] + [0, 0, -0.1], 0.08, horizon=3.5, dt=0.05)
     results = {}
     for cov in ("diag", "full"):
-        d = SpatialDeformer(panda, promp, covariance=cov, time_budget=5.0, max_iterations=40,
-                            init_from_demos=False).solve(0.0, promp.mu_w, pred, rate)
+        d = SpatialDeformer(panda, promp, covariance=cov, init_from_demos=False, goal_tolerance=None,
+                            time_budget=0.05, **MODELLED).solve(0.0, promp.mu_w, pred, rate)
         assert d.status == "deformed"
         results[cov] = d
     # deviation in joint space where the obstacle is far: the first and last fifth of the motion
@@ -129,7 +202,8 @@ def test_far_obstacle_is_clear_and_swallowed_arm_is_infeasible(panda, promp, def
     far = aa.Prediction.static([2.0, 2.0, 2.0], 0.1, horizon=3.0)
     d = deformer.solve(0.2, promp.mu_w, far, rate)
     assert d.status == "clear" and d.iterations == 0
-    assert np.array_equal(d.weights, promp.mu_w) and d.min_clearance > 1.0
+    # a lower bound: exact within the activation distance (0.3 m), that distance beyond it
+    assert np.array_equal(d.weights, promp.mu_w) and d.min_clearance > 0.2
     hand = panda.tool_position(promp.mean([0.2])[0])
     inside = aa.Prediction.static(hand, 0.15, t0=0.0, horizon=3.0)
     d = deformer.solve(0.2, promp.mu_w, inside, rate)
@@ -141,15 +215,19 @@ def test_far_obstacle_is_clear_and_swallowed_arm_is_infeasible(panda, promp, def
 
 @pytest.mark.parametrize("offset", [(0.0, 0.0, -0.1), (0.0, 0.06, -0.08)])
 def test_slsqp_reference_reaches_no_better_objective(panda, promp, offset):
+    """SciPy's SLSQP on the same pieces, given all the time it wants and started from the
+    deformer's answer, finds no objective more than 5 % lower on the problem the SQP
+    linearises there (samples, spheres and motion bounds held): the answer is a local
+    optimum of it (the problem is not convex; another start may find another one)."""
     rate = 1.0 / promp.duration
-    pred = aa.Prediction.static(_ee_path(panda, promp)[30] + np.array(offset), 0.08, horizon=3.5, dt=0.05)
-    deformer = SpatialDeformer(panda, promp, time_budget=5.0, max_iterations=40)
+    pred = aa.Prediction.static(_ee_path(panda, promp)[30] + np.array(offset), 0.08, horizon=2.0, dt=0.05)
+    deformer = SpatialDeformer(panda, promp, polish=40, gain_tolerance=1e-4, time_budget=0.5, **MODELLED)
     d = deformer.solve(0.0, promp.mu_w, pred, rate)
-    ref = solve_slsqp(deformer.problem(0.0, promp.mu_w, pred, rate), outer=2, maxiter=150)
     assert d.status == "deformed"
+    ref = solve_slsqp(deformer.problem(0.0, promp.mu_w, pred, rate), w0=d.weights, outer=1, maxiter=150)
     if ref.feasible:
         assert d.objective <= 1.05 * ref.objective
-    assert d.min_clearance >= ref.min_clearance - 1e-3
+    assert d.min_clearance >= min(ref.min_clearance, MARGIN) - 1e-3
 
 
 def test_bad_inputs(panda, promp, deformer):
@@ -162,61 +240,85 @@ def test_bad_inputs(panda, promp, deformer):
         deformer.solve(0.5, promp.mu_w[:-1], pred, 0.3)
     with pytest.raises(aa.ArmadaptError):
         SpatialDeformer(aa.Robot.load("ur5"), promp)
+    for bad in ({"time_budget": 0.0}, {"trust_region": -1.0}, {"clock": "sundial"}, {"margin": float("nan")}):
+        with pytest.raises(aa.ArmadaptError):
+            SpatialDeformer(panda, promp, **bad)
 
 
-GOAL_TOL = 0.01  # rad
-
-
-def test_a_goal_tolerance_keeps_the_end_of_the_motion(panda, panda_mesh, promp, deformer):
-    """A sphere near the end of the path: free deformation moves the place pose; with a
-    goal tolerance the plan still goes around the sphere but ends where it was taught."""
+def test_by_default_a_deformed_motion_arrives_and_free_is_an_option(panda, panda_mesh, promp, deformer, free):
+    """A sphere near the end of the path: free deformation (the paper's) moves the place
+    pose; by default the plan still goes around the sphere but ends where it was taught,
+    within the demonstrated spread, and at rest."""
     rate = 1.0 / promp.duration
-    pred = aa.Prediction.static(_ee_path(panda, promp)[32] + [0.1, 0, 0], 0.08, horizon=3.5, dt=0.05)
-    goal = promp.mean(np.array([1.0]))[0]
-    free = deformer.solve(0.0, promp.mu_w, pred, rate)
-    _assert_safe(panda_mesh, promp, free, 0.0, rate, pred)
-    assert np.abs(promp.trajectory(free.weights, [1.0])[0] - goal).max() > GOAL_TOL
-    pinned = SpatialDeformer(panda, promp, margin=MARGIN, time_budget=5.0, max_iterations=40,
-                             goal_tolerance=GOAL_TOL)
-    d = pinned.solve(0.0, promp.mu_w, pred, rate)
+    pred = aa.Prediction.static(_ee_path(panda, promp)[32] + [0.1, 0, 0], 0.08, horizon=2.5, dt=0.05)
+    tolerance = deformer.goal_tolerances(deformer.mean_goal)
+    loose = free.solve(0.0, promp.mu_w, pred, rate)
+    _assert_safe(panda_mesh, promp, loose, 0.0, rate, pred)
+    assert np.any(_end_error(promp, loose) > tolerance)
+    d = deformer.solve(0.0, promp.mu_w, pred, rate)
     _assert_safe(panda_mesh, promp, d, 0.0, rate, pred)
-    assert np.abs(promp.trajectory(d.weights, [1.0])[0] - goal).max() <= GOAL_TOL + 1e-6
+    assert np.all(_end_error(promp, d) <= tolerance + 1e-6)
+    taught_end = np.abs(promp.mean_velocity([1.0])[0])
+    assert np.all(np.abs(promp.trajectory(d.weights, [1.0], 1)[0]) <= taught_end + 0.02 / rate + 1e-6)  # at rest
+    fixed = SpatialDeformer(panda, promp, goal_tolerance=0.01, **MODELLED).solve(0.0, promp.mu_w, pred, rate)
+    _assert_safe(panda_mesh, promp, fixed, 0.0, rate, pred)
+    assert np.all(_end_error(promp, fixed) <= 0.01 + 1e-6)
 
 
-def test_a_person_at_the_goal_cannot_be_deformed_around(panda, promp):
+def test_a_person_at_the_goal_cannot_be_deformed_around(panda, promp, deformer):
     """The hand over the place pose: no plan that arrives keeps the margin, and the
-    result says so with its true clearance."""
+    result says so with its true clearance, without spending the budget."""
     rate = 1.0 / promp.duration
     end = _ee_path(panda, promp)[-1]
     pred = aa.Prediction.static(end + [0, 0, 0.12], 0.06, horizon=3.5, dt=0.05)
-    pinned = SpatialDeformer(panda, promp, margin=MARGIN, time_budget=5.0, max_iterations=40,
-                             goal_tolerance=GOAL_TOL)
-    d = pinned.solve(0.0, promp.mu_w, pred, rate)
-    assert d.status in ("infeasible", "budget")
+    d = deformer.solve(0.0, promp.mu_w, pred, rate)
+    assert d.status == "infeasible" and d.iterations == 0
     assert d.min_clearance < MARGIN
     z = np.linspace(0, 1, 200)
     true = panda.clearance_batch(promp.trajectory(d.weights, z), pred.points[0], pred.radius).min
     assert d.min_clearance <= true + 1e-9  # honest: a bound, never better than the truth
 
 
-def test_a_given_goal_overrides_the_mean_end(panda, promp):
+def test_a_given_goal_overrides_the_mean_end(panda, promp, deformer):
     """Nobody near: the taught plan is clear of people but ends 0.05 rad off the goal
     given, so it is moved to end within the tolerance of that goal."""
     rate = 1.0 / promp.duration
     pred = aa.Prediction.static([2.0, 2.0, 2.0], 0.06, horizon=3.5, dt=0.05)
     goal = promp.mean(np.array([1.0]))[0] + 0.05
-    pinned = SpatialDeformer(panda, promp, margin=MARGIN, time_budget=5.0, max_iterations=40,
-                             goal_tolerance=GOAL_TOL)
-    d = pinned.solve(0.0, promp.mu_w, pred, rate, goal=goal)
+    d = deformer.solve(0.0, promp.mu_w, pred, rate, goal=goal)
     assert d.status == "deformed"
-    assert np.abs(promp.trajectory(d.weights, [1.0])[0] - goal).max() <= GOAL_TOL + 1e-6
-    assert np.abs(promp.trajectory(d.weights, [0.0])[0] - promp.mean(np.array([0.0]))[0]).max() <= 1e-3 + 1e-6
+    assert np.all(_end_error(promp, d, goal) <= deformer.goal_tolerances(goal) + 1e-6)
+    assert np.abs(promp.trajectory(d.weights, [0.0])[0] - promp.mean(np.array([0.0]))[0]).max() <= 1e-4 + 1e-6
 
 
 def test_goal_tolerance_is_checked(panda, promp):
     with pytest.raises(aa.ArmadaptError, match="goal_tolerance"):
         SpatialDeformer(panda, promp, goal_tolerance=-0.1)
-    pinned = SpatialDeformer(panda, promp, goal_tolerance=GOAL_TOL)
+    with pytest.raises(aa.ArmadaptError, match="goal_tolerance"):
+        SpatialDeformer(panda, promp, goal_tolerance="somewhere")
+    pinned = SpatialDeformer(panda, promp, goal_tolerance=0.01)
     pred = aa.Prediction.static([2.0, 2.0, 2.0], 0.06, horizon=1.0, dt=0.05)
     with pytest.raises(aa.ArmadaptError, match="goal"):
         pinned.solve(0.0, promp.mu_w, pred, 1.0 / promp.duration, goal=[0.0, 1.0])
+
+
+spheres = st.tuples(st.integers(10, 50), st.floats(-0.12, 0.12), st.floats(-0.12, 0.12), st.floats(-0.15, 0.05),
+                    st.floats(0.04, 0.12))
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(sphere=spheres, phase=st.sampled_from([0.0, 0.1, 0.25]), free_end=st.booleans())
+def test_returned_plans_keep_the_limits_densely(panda, promp, deformer, free, sphere, phase, free_end):
+    """Whatever the deformer returns keeps the joint position and velocity limits at 1000
+    phases along the rest of the motion, and continues the executed plan."""
+    k, dx, dy, dz, radius = sphere
+    rate = 1.0 / promp.duration
+    centre = _ee_path(panda, promp)[k] + [dx, dy, dz]
+    pred = aa.Prediction.static(centre, radius, t0=phase * promp.duration, horizon=2.0)
+    d = (free if free_end else deformer).solve(phase, promp.mu_w, pred, rate)
+    z = np.linspace(phase, 1.0, 1000)
+    q = promp.trajectory(d.weights, z)
+    qd = promp.trajectory(d.weights, z, 1) * rate
+    assert np.all(q >= panda.lower) and np.all(q <= panda.upper)
+    assert np.all(np.abs(qd) <= panda.velocity_limit)
+    assert np.abs(q[0] - promp.mean([phase])[0]).max() <= 1e-4 + 1e-6

@@ -1,13 +1,15 @@
 """A SciPy SLSQP solver of the same deformation problem: the reference for tests and
 benchmarks, not for the online path.
 
-It minimises the same objective under the same constraints as
+It minimises the same objective under the same constraint pieces as
 :class:`~armadapt.adapt.spatial.SpatialDeformer` (see :mod:`armadapt.adapt.problem`):
-the nonlinear clearance ``min_s d_bjs(w) - delta_bj - margin >= 0`` for every body b
-and waypoint j after the current one (gradient from the closest sphere), and the
-limit and continuity rows, which are linear in ``w``. The motion bounds ``delta``
-depend on ``w`` but have no useful gradient; they are held fixed during an SLSQP run
-and recomputed at its solution, ``outer`` times.
+each piece's :meth:`constraint` gives its rows as functions ``g(w) >= 0`` with their
+gradients (exact for limits, continuity and the goal; for the link clearance the
+distance of every window and body after the first at its sample, to its nearest
+sphere). Which sample and sphere, the motion bounds between samples and the limit pads
+depend on ``w`` but have no useful gradient; they are held at the values of the run's
+start within an SLSQP run (the smooth problem the SQP linearises) and chosen anew at
+its solution, ``outer`` times.
 """
 
 from __future__ import annotations
@@ -35,48 +37,24 @@ def solve_slsqp(prob: DeformationProblem, w0=None, outer: int = 3, maxiter: int 
     """Solve ``prob`` with SLSQP from ``w0`` (default: the executed plan)."""
     start = time.perf_counter()
     w = np.array(prob.given if w0 is None else w0, dtype=float)
-    c_rows, c_lo, c_hi = prob.continuity_rows(np.zeros_like(w))
-    lim_rows, lim_lo, lim_hi = _all_limit_rows(prob)
     iterations = 0
     for _ in range(outer):
-        inflation = prob.inflation(w)
-        cons = [
-            {"type": "ineq", "fun": lambda x: c_rows @ x - c_lo, "jac": lambda x: c_rows},
-            {"type": "ineq", "fun": lambda x: c_hi - c_rows @ x, "jac": lambda x: -c_rows},
-            {"type": "ineq", "fun": lambda x: lim_rows @ x - lim_lo, "jac": lambda x: lim_rows},
-            {"type": "ineq", "fun": lambda x: lim_hi - lim_rows @ x, "jac": lambda x: -lim_rows},
-            {"type": "ineq", "fun": lambda x, infl=inflation: _clearance(prob, x, infl)[0],
-             "jac": lambda x, infl=inflation: _clearance(prob, x, infl)[1]},
-        ]
+        cons = [_frozen(piece, w) for piece in prob.pieces]
         res = minimize(prob.objective, w, jac=prob.objective_gradient, constraints=cons, method="SLSQP",
                        options={"maxiter": maxiter, "ftol": 1e-9})
         iterations += int(res.nit)
         w = res.x
     ev = prob.evaluate(w)
-    return ReferenceResult(w, prob.objective(w), ev.min_clearance(prob.margin), ev.violation <= 1e-6,
+    return ReferenceResult(w, prob.objective(w), ev.min_clearance(), ev.violation <= 1e-6,
                            time.perf_counter() - start, iterations)
 
 
-def _clearance(prob: DeformationProblem, w, inflation):
-    """Per (waypoint after the current, body): clearance slack and its w-gradient."""
-    q = prob.configurations(w)
-    clr = prob.robot.capsule_clearance.nearest(q, prob.centers, prob.radii, 1, True)
-    d, g = clr.distance[1:, :, 0], clr.jacobian[1:, :, 0]  # (J-1, B), (J-1, B, nq)
-    slack = (d - inflation[1:] - prob.margin).reshape(-1)
-    grad = (g[:, :, :, None] * prob.phi[1:, None, None, :]).reshape(len(slack), -1)
-    return slack, grad
-
-
-def _all_limit_rows(prob: DeformationProblem):
-    """Every position and velocity limit row of the limit grid, in w (not dw)."""
-    nq, n = prob.nq, prob.n_basis
-    rows, lo, hi = [], [], []
-    for basis, low, high in ((prob.phi_lim, prob.q_lo, prob.q_hi), (prob.dphi_lim, -prob.qd_max, prob.qd_max)):
-        for k in range(len(basis)):
-            for i in range(nq):
-                row = np.zeros(nq * n)
-                row[i * n:(i + 1) * n] = basis[k]
-                rows.append(row)
-                lo.append(low[i])
-                hi.append(high[i])
-    return np.array(rows), np.array(lo), np.array(hi)
+def _frozen(piece, w_ref) -> dict:
+    """An SLSQP constraint from ``piece``: linear pieces exactly; the clearance piece with
+    its samples, spheres and bounds held at ``w_ref``."""
+    if piece.name == "clearance":
+        function = piece.frozen(w_ref)
+        return {"type": "ineq", "fun": lambda x: function(x)[0], "jac": lambda x: function(x)[1]}
+    values, grad = piece.constraint(w_ref)
+    offset = values - grad @ w_ref  # linear: g(w) = grad w + offset
+    return {"type": "ineq", "fun": lambda x, g=grad, o=offset: g @ x + o, "jac": lambda x, g=grad: g}

@@ -1,48 +1,58 @@
 """Online spatial deformation: new ProMP weights that keep every link clear (eq. (2)).
 
-:class:`SpatialDeformer` solves the problem of :mod:`armadapt.adapt.problem` by
-sequential quadratic programming. At iterate ``w_k``, in the step ``dw``:
+:class:`SpatialDeformer` re-solves eq. (2) of :mod:`armadapt.adapt.problem` at every
+replan, from the plan being executed, by sequential quadratic programming. At iterate
+``w_k``, in the step ``dw`` (:mod:`armadapt.adapt.qp`)::
 
-    min  (w_k + dw - mu_w)^T D (w_k + dw - mu_w)
-    s.t. d + J_w dw >= margin + delta    (linearised clearance, J_w = dd/dq * dq/dw)
-         limits and continuity rows       (exactly linear in w)
-         |dw_i| <= trust_i                (trust region, per weight)
+    min  (w_k + dw - mu_w)^T D (w_k + dw - mu_w) + price * tau
+    s.t. every constraint piece's rows (limits, continuity, goal: exact; clearance:
+         linearised, with the shared elastic slack tau >= 0)
+         |dw_i| <= trust_i                (trust region, rad per weight)
 
-with ``dd/dq`` from :meth:`armadapt.Robot.clearance_batch` and ``dq/dw`` the basis.
-The QP is solved by ProxSuite's dense ProxQP in scaled variables ``u = dw / s``
-(``s_i`` = the weight's demonstrated std), which makes the "diag" Hessian ``2 I`` and
-lets ProxQP skip its preconditioner. A step is accepted only if the true (nonlinear)
-clearance improves, or the plan stays feasible and the objective decreases (a filter);
-otherwise the trust region shrinks. The loop stops when the true constraints hold and
-the step is small, or at the iteration/time budget.
+The objective is quadratic, so the QP predicts it exactly; only the clearance is
+nonlinear. A step is accepted if it lowers the violation, or keeps the plan feasible and
+lowers the objective (a filter); otherwise the trust region shrinks. It grows when an
+accepted step reached its edge and the clearance came out at least half as good as
+predicted. A run stops when it is feasible and the next step would gain almost
+nothing, when the trust region has collapsed, or at the budget.
 
-Outcomes (``Deformation.status``): ``"clear"`` (the given weights already keep the
-margin: returned unchanged), ``"deformed"``, ``"infeasible"`` (no plan can keep the
-margin, e.g. the arm is already inside it; the best plan found is returned), or
-``"budget"`` (time or iterations ran out first). ``min_clearance`` is always the
-checked lower bound for the returned plan, never an estimate.
+One replan:
+
+1. The taught motion from here, ``P(mu_w)`` (closed form: continuity, and the goal),
+   is where a plan returns once the person has gone. If the executed plan is safe and
+   already equal to it: ``"clear"``, a cheap check and no solve.
+2. A safe executed plan that is not: ``P(mu_w)`` itself if it is safe, else the SQP from
+   the executed plan, which pulls it back as far as the constraints allow.
+3. An unsafe one: candidate starts (:mod:`armadapt.adapt.starts`: the executed and
+   previous plans, the taught motion, the demonstrations, detours of the joints that
+   move the blocked link), ranked cheaply; the SQP runs from the best, then the next,
+   until one converges safe or the budget is spent. The best plan found wins.
+
+Outcomes (``Deformation.status``): ``"clear"`` (the given weights keep the margin and are
+already optimal: returned unchanged), ``"deformed"`` (new weights: around the person, or
+back toward the taught motion), ``"infeasible"`` (no plan can keep the margin: the arm is
+already inside it, the person is at the goal the motion must reach, or every start
+stalled there; the best plan found is returned), or ``"budget"`` (time ran out first).
+``min_clearance`` is always the checked lower bound for the returned plan, never an
+estimate.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
-import proxsuite
 
 from ..errors import InputError
+from .budget import CLOCKS, Clock
+from .goal import REST_SPEED, demonstrated_tolerance
 from .problem import DeformationProblem, Evaluation, objective_matrix
+from .qp import StepQP
+from .starts import candidates, ranked
 
-INF = 1e20
-
-
-@dataclass(frozen=True)
-class _Run:
-    best: Evaluation
-    iterations: int
-    stuck: bool
-    unreachable: bool
+GOAL_DEFAULT = "demonstrated"
+STALL = 0.05  # an unsafe run that lowers its violation by less than this over three iterations has stalled
+UNCHANGED = 1e-3  # rad: plans this close on every remaining phase are the same plan (1 mm at 1 m)
 
 
 @dataclass(frozen=True)
@@ -55,268 +65,261 @@ class Deformation:
     iterations: int
     solve_time: float
     objective: float = float("nan")
+    start: str = "given"
 
     @property
     def safe(self) -> bool:
         return self.status in ("clear", "deformed")
 
 
+@dataclass(frozen=True)
+class _Run:
+    best: Evaluation
+    iterations: int
+    converged: bool
+    stalled: bool
+
+
 class SpatialDeformer:
     """Whole-arm spatial deformation of a ProMP around predicted human spheres.
 
     ``margin`` (m) is kept on the robot model given (its capsules). ``covariance``:
-    "diag" (the paper's default) or "full". ``position_tol`` (rad) and
-    ``velocity_tol`` (rad/s) bound the jump at the current phase. ``trust_region``
-    (rad) is the initial step bound per weight. ``time_budget`` (s) and
-    ``max_iterations`` bound the SQP. ``goal_tolerance`` (rad, default None: the
-    paper's unconstrained end) keeps every joint at the end of the motion within that
-    of the goal (the ``goal`` passed to :meth:`solve`, else the ProMP's mean end): a
-    deformation may then go around the person but must still arrive, and reports
-    ``"infeasible"``/``"budget"`` when the person is in the way of the goal itself.
+    "diag" (the paper's default) or "full". ``position_tol`` (rad) and ``velocity_tol``
+    (rad/s) bound the jump at the current phase. ``trust_region`` (rad) is the first
+    step bound per weight. ``time_budget`` (s) and ``max_iterations`` bound a solve, and
+    a safe plan gets at most ``polish`` iterations to lower its objective in one replan,
+    ending early when a step would gain less than ``gain_tolerance`` of it (the next
+    replan goes on from it: eq. (2) is re-solved at every replan);
+    ``clock``: "wall" (on a robot) or "modelled" (simulation: deterministic, see
+    :mod:`armadapt.adapt.budget`). ``goal_tolerance``: ``"demonstrated"`` (default: every
+    motion ends where its demonstrations end, within their spread and at most 1 cm at
+    the tool, see :func:`~armadapt.adapt.goal.demonstrated_tolerance`), a number (rad,
+    every joint), or None (the paper's free end). The goal is the ``goal`` passed to
+    :meth:`solve`, else the ProMP's mean end. ``hold`` (s): the arm rests at the end of
+    the motion for that long, kept clear too.
     """
 
     def __init__(self, robot, promp, margin: float = 0.10, covariance: str = "diag", n_waypoints: int = 30,
-                 n_limit_samples: int = 40, position_tol: float = 1e-3, velocity_tol: float = 1e-2,
-                 trust_region: float = 3.0, max_iterations: int = 12, time_budget: float = 0.01,
-                 init_from_demos: bool = True, rows_per_waypoint: int = 2, full_reg: float = 0.05,
-                 restart_violation: float = 0.03, restarts: int = 4, hold: float = 0.0,
-                 goal_tolerance: float | None = None):
+                 n_limit_samples: int = 64, position_tol: float = 1e-4, velocity_tol: float = 1e-3,
+                 trust_region: float = 0.3, max_iterations: int = 40, time_budget: float = 0.01,
+                 clock: str = "wall", init_from_demos: bool = True, rows_per_window: int = 2,
+                 full_reg: float = 0.05, restarts: int = 4, polish: int = 3, gain_tolerance: float = 0.02,
+                 hold: float = 0.0,
+                 goal_tolerance: float | str | None = GOAL_DEFAULT):
         if tuple(promp.joint_names) != tuple(robot.joint_names):
             raise InputError(f"the ProMP's joints {list(promp.joint_names)} are not the robot's "
                              f"{list(robot.joint_names)}")
-        if not (np.isfinite(margin) and margin >= 0):
-            raise InputError(f"margin must be >= 0, got {margin}")
+        _check_positive(margin, "margin", allow_zero=True)
+        _check_positive(time_budget, "time_budget")
+        _check_positive(trust_region, "trust_region")
+        if clock not in CLOCKS:
+            raise InputError(f"clock must be one of {CLOCKS}, got {clock!r}")
+        if not (goal_tolerance is None or goal_tolerance == GOAL_DEFAULT or (
+                isinstance(goal_tolerance, int | float) and np.isfinite(goal_tolerance) and goal_tolerance >= 0)):
+            raise InputError(f"goal_tolerance must be >= 0 rad, {GOAL_DEFAULT!r} or None, got {goal_tolerance!r}")
         self.robot, self.promp, self.margin = robot, promp, float(margin)
         self.covariance = covariance
         self.d_matrix = objective_matrix(promp, covariance, full_reg)
         self.scale = np.sqrt(np.diag(promp.sigma_w))
-        self.h_scaled = 2.0 * self.scale[:, None] * self.d_matrix * self.scale[None, :]
+        h_scaled = 2.0 * self.scale[:, None] * self.d_matrix * self.scale[None, :]
+        self.qp = StepQP(h_scaled, self.scale)
         self.options = dict(n_waypoints=n_waypoints, n_limit_samples=n_limit_samples, position_tol=position_tol,
-                            velocity_tol=velocity_tol)
+                            velocity_tol=velocity_tol, rows_per_window=rows_per_window)
         self.trust_region = float(trust_region)
         self.max_iterations = int(max_iterations)
-        self.time_budget = float(time_budget)
+        self.time_budget, self.clock = float(time_budget), clock
         self.init_from_demos = bool(init_from_demos) and len(promp.demo_weights) > 0
-        self.rows_per_waypoint = int(rows_per_waypoint)
-        self.violation_price = 1e4  # objective units per metre of margin violation
-        self.target_slack = 2e-3  # m asked of the linearised rows beyond the margin
-        self.restart_violation = float(restart_violation)
-        self.hold = float(hold)  # s the arm rests at the end of the motion (kept clear too)
-        if goal_tolerance is not None and not (np.isfinite(goal_tolerance) and goal_tolerance >= 0):
-            raise InputError(f"goal_tolerance must be >= 0 rad or None, got {goal_tolerance}")
-        self.goal_tolerance = None if goal_tolerance is None else float(goal_tolerance)
-        self.mean_goal = promp.mean(np.array([1.0]))[0]
-        self._iteration_time = 1e-3
         self.restarts = int(restarts)
+        self.polish = max(int(polish), 1)
+        self.gain_tolerance = float(gain_tolerance)  # relative: a smaller gain ends the polish
+        self.hold = float(hold)
+        self.goal_tolerance = goal_tolerance
+        self.mean_goal = promp.mean(np.array([1.0]))[0]
+        self._taught_end = np.abs(promp.mean_velocity(np.array([1.0]))[0])  # rad per unit phase
+        self._tolerances: dict[bytes, np.ndarray] = {}
+        self.previous: np.ndarray | None = None  # the last plan this deformer returned
+
+    # ------------------------------------------------------------ problem
+    def goal_tolerances(self, goal) -> np.ndarray | None:
+        """Per-joint goal tolerance (rad) this deformer keeps for ``goal``; None: free end."""
+        if self.goal_tolerance is None:
+            return None
+        if self.goal_tolerance != GOAL_DEFAULT:
+            return np.full(self.promp.n_joints, float(self.goal_tolerance))
+        key = np.asarray(goal, dtype=float).tobytes()
+        if key not in self._tolerances:
+            self._tolerances[key] = demonstrated_tolerance(self.robot, self.promp, goal)
+        return self._tolerances[key]
 
     def problem(self, phase, weights, prediction, phase_rate, goal=None) -> DeformationProblem:
         """The nonlinear problem this deformer solves for one replan."""
-        if self.goal_tolerance is not None and goal is None:
+        if not (np.isfinite(phase_rate) and phase_rate > 0):
+            raise InputError(f"phase_rate must be positive, got {phase_rate}")
+        if goal is None:
             goal = self.mean_goal
+        tol = self.goal_tolerances(goal) if self.goal_tolerance is not None else None
         return DeformationProblem(self.robot, self.promp, self.d_matrix, self.margin, phase, weights, prediction,
-                                  phase_rate, hold=self.hold, goal=goal, goal_tol=self.goal_tolerance,
-                                  **self.options)
+                                  phase_rate, hold=self.hold, goal=goal, goal_tol=tol,
+                                  rest=self._taught_end + REST_SPEED / phase_rate, **self.options)
 
     # -------------------------------------------------------------- solve
     def solve(self, phase: float, weights, prediction, phase_rate: float, goal=None) -> Deformation:
         """New weights for the rest of the motion; see the module docstring. ``goal``
-        (joint positions, rad) is where the motion must end if ``goal_tolerance`` is set.
-
-        The SQP starts from the given plan. The problem is not convex (a link can pass
-        an obstacle on either side), so when the given plan is far from safe (more
-        than ``restart_violation``) and time is left, it also starts from the
-        demonstrations (moved to match the current state, as in the paper) that keep
-        the most clearance, and the best result wins.
-        """
-        start = time.perf_counter()
-        deadline = start + self.time_budget
-        self._iteration_time = 1e-3  # s, until an iteration of this solve says more
+        (joint positions, rad) is where the motion must end (default: the mean end)."""
+        clock = Clock(self.time_budget, self.clock)
         prob = self.problem(phase, weights, prediction, phase_rate, goal)
         given = prob.evaluate(prob.given, jacobian=True)
-        if given.violation <= 0.0 and not given.inside_now:
-            return self._result(given, "clear", 0, start, prob)
-        runs = [self._sqp(prob, given, deadline)]
-        if self.init_from_demos and given.violation > self.restart_violation and self._time_left(deadline, 3):
-            for w_demo in self._ranked_demos(prob):
-                if not self._time_left(deadline, 2):
-                    break
-                runs.append(self._sqp(prob, prob.evaluate(w_demo, jacobian=True), deadline))
-        best = runs[0]
-        for run in runs[1:]:
-            if self._pick(best.best, run.best, prob) is run.best:
-                best = run
-        iterations = sum(r.iterations for r in runs)
-        ev = best.best
-        if ev.violation <= 0.0 and not ev.inside_now:
+        clock.charge("evaluate")
+        if prob.phase >= 1.0 - 1e-9:  # the motion is over: nothing left to change
+            result = self._result(given, "clear" if given.feasible else "infeasible", 0, clock, "given")
+        elif given.feasible and not given.inside_now:
+            result = self._keep_or_return(prob, given, clock)
+        else:
+            result = self._deform(prob, given, clock)
+        self.previous = result.weights
+        return result
+
+    def _keep_or_return(self, prob: DeformationProblem, given: Evaluation, clock: Clock) -> Deformation:
+        """A safe plan: unchanged if it is the taught motion from here, else pulled back."""
+        home = prob.returned()
+        if _same_plan(prob, given.weights, home):
+            return self._result(given, "clear", 0, clock, "given")
+        back = prob.evaluate(home, jacobian=True)
+        clock.charge("evaluate")
+        if back.feasible and not back.inside_now:
+            return self._result(back, "deformed", 0, clock, "returned")
+        run = self._sqp(prob, given, clock)
+        moved = run.best is not given and not _same_plan(prob, run.best.weights, given.weights)
+        return self._result(run.best, "deformed" if moved else "clear", run.iterations, clock, "given")
+
+    def _deform(self, prob: DeformationProblem, given: Evaluation, clock: Clock) -> Deformation:
+        """An unsafe plan: SQP from the ranked starts until one converges safe."""
+        if self._goal_blocked(prob) or not self._linear_pieces_feasible(prob, given):
+            return self._result(given, "infeasible", 0, clock, "given")
+        options = candidates(prob, given, self.previous, self.init_from_demos)
+        starts = ranked(prob, given, options)
+        clock.charge("starts")
+        best, best_start, iterations, runs, stalled = given, "given", 0, 0, True
+        # the arm is inside the margin now: no plan is safe; the best start only clears
+        # what it can of the rest of the path
+        tries = 1 if given.inside_now else max(self.restarts, 1)
+        for start in starts[:tries]:
+            if runs and not clock.has_time(2.0):
+                break
+            first = given if start.name == "given" else prob.evaluate(start.weights, jacobian=True)
+            clock.charge("evaluate")
+            run = self._sqp(prob, first, clock)
+            runs += 1
+            iterations += run.iterations
+            stalled &= run.stalled
+            if _better(run.best, best):
+                best, best_start = run.best, start.name
+            if best.feasible:  # safe: the next replans go on lowering its objective from here
+                break
+        if best.feasible and not best.inside_now:
             status = "deformed"
-        elif ev.inside_now or (best.stuck and best.unreachable):
+        elif best.inside_now or stalled:
             status = "infeasible"
         else:
             status = "budget"
-        return self._result(ev, status, iterations, start, prob)
+        return self._result(best, status, iterations, clock, best_start)
 
-    def _sqp(self, prob: DeformationProblem, current: Evaluation, deadline: float) -> _Run:
-        """Trust-region SQP from ``current`` until converged, stuck or out of budget."""
+    def _linear_pieces_feasible(self, prob: DeformationProblem, given: Evaluation) -> bool:
+        """Whether some plan meets the limits, continuity and goal together (one QP without
+        a trust region, when the given plan breaks one of them: so near the end of a motion
+        that ended up off its goal, the arm can no longer arrive within the limits)."""
+        linear = [p for p in prob.pieces if p is not prob.link_clearance]
+        if all(given.states[p.name].violation <= 0.0 for p in linear):
+            return True
+        trust = np.where(prob.active, 1e3, 0.0)
+        rows = [p.rows(given.states[p.name], trust) for p in linear]
+        step = self.qp.solve(np.zeros(len(given.weights)), rows, trust, prob.active, 0.0, exact=True)
+        return step is not None
+
+    def _goal_blocked(self, prob: DeformationProblem) -> bool:
+        """Whether the person is where the motion must end when it gets there: the arm
+        at the goal is inside the margin of the spheres due at the end of the motion by
+        more than the goal tolerance can move it (2 cm)."""
+        if prob.goal is None:
+            return False
+        path = prob.path
+        end = self.robot.capsule_clearance.nearest(prob.goal.goal[None], path.centers[-1:], path.radii[-1:], 1,
+                                                  False, path.activation, path.groups.take([-1]))
+        return bool(end.min - self.margin < -0.02)
+
+    def _sqp(self, prob: DeformationProblem, current: Evaluation, clock: Clock) -> _Run:
+        """Trust-region SQP from ``current`` until converged, stalled or out of budget."""
         best = current
-        trust = self.trust_region * self.scale
-        iterations, stuck, unreachable = 0, False, False
-        self._elastic = False
-        while iterations < self.max_iterations and (iterations == 0 or self._time_left(deadline)):
-            tick = time.perf_counter()
+        trust = np.where(prob.active, self.trust_region, 0.0)
+        iterations, converged, stalled, polished = 0, False, False, 0
+        history = [current.violation]  # violation after each iteration, while unsafe
+        while iterations < self.max_iterations and clock.has_time() and polished < self.polish:
+            clock.iteration_started()
             iterations += 1
-            step, tau = self._qp_step(prob, current, trust, deadline)
+            step = self.qp.solve(prob.objective_gradient(current.weights), prob.rows(current, trust), trust,
+                                 prob.active, current.clearance_violation + 0.05)
+            clock.charge("qp")
             if step is None:
                 trust *= 0.5
+                stalled = trust.max() < 1e-4
+                clock.iteration_done()
+                if stalled:
+                    break
                 continue
-            unreachable = tau > 1e-4
-            candidate = prob.evaluate(current.weights + step, jacobian=True)
-            f_now = prob.objective(current.weights)
-            predicted_gain = f_now - prob.objective(current.weights + step)
-            if self._better(candidate, current, prob):
-                hit = np.any(np.abs(step) >= 0.99 * trust)
+            candidate = prob.evaluate(current.weights + step.dw, jacobian=True, near=current, trust=trust)
+            clock.charge("evaluate")
+            gain = current.objective - prob.objective(current.weights + step.dw)  # exact: f is quadratic
+            if _accept(candidate, current):
+                predicted = current.clearance_violation - step.tau
+                actual = current.clearance_violation - candidate.clearance_violation
+                reached = np.max(np.abs(step.dw) / np.maximum(trust, 1e-12)) > 0.95
+                if reached and (predicted <= 1e-6 or actual >= 0.5 * predicted):
+                    trust = np.minimum(trust * 2.0, 4.0 * self.trust_region)
                 current = candidate
-                best = self._pick(best, current, prob)
-                if hit:
-                    trust = np.minimum(trust * 1.5, 4 * self.trust_region * self.scale)
-                converged = abs(f_now - prob.objective(current.weights)) < 1e-2 * max(f_now, 1.0)
+                best = current if _better(current, best) else best
             else:
-                trust *= 0.5
-                stuck = np.max(trust / self.scale) < 1e-3
-                # a feasible plan whose next step would gain little is as good as converged
-                converged = current.violation <= 0.0 and predicted_gain < 2e-2 * max(f_now, 1.0)
-            # the next iteration may cost what this one did
-            self._iteration_time = max(self._iteration_time, time.perf_counter() - tick)
-            if (current.violation <= 0.0 and converged) or stuck:
+                trust *= 0.4
+                stalled = trust.max() < 1e-4
+            converged = current.feasible and gain < self.gain_tolerance * max(current.objective, 1.0)
+            polished += int(current.feasible)
+            history.append(current.violation)
+            # unsafe and hardly closing in over the last three iterations: a local minimum
+            # of the violation, where another start does better than more iterations
+            stalled = stalled or (not current.feasible and len(history) > 3
+                                  and history[-1] > (1.0 - STALL) * history[-4])
+            clock.iteration_done()
+            if converged or stalled:
                 break
-        return _Run(best, iterations, stuck, unreachable)
+        return _Run(best, iterations, converged, stalled and not best.feasible)
 
-    def _time_left(self, deadline: float, iterations: float = 1.0) -> bool:
-        """Whether ``iterations`` more SQP iterations fit before ``deadline``, at the
-        cost of the slowest iteration of this solve so far."""
-        return time.perf_counter() + iterations * self._iteration_time <= deadline
-
-    # ---------------------------------------------------------- pieces
-    def _ranked_demos(self, prob: DeformationProblem) -> list[np.ndarray]:
-        """The ``restarts`` demonstrations (continuous with the executed plan) that keep
-        the most clearance at the waypoints, checked in one batched call."""
-        demos = self._continuous_demos(prob)
-        n_wp = len(prob.z)
-        q = np.concatenate([prob.configurations(w) for w in demos])
-        centers = np.tile(prob.centers, (len(demos), 1, 1))
-        radii = np.tile(prob.radii, (len(demos), 1))
-        clr = self.robot.capsule_clearance.nearest(q, centers, radii, 1, False, prob.activation)
-        score = clr.distance[:, :, 0].reshape(len(demos), n_wp, -1)[:, 1:].min(axis=(1, 2))
-        order = np.argsort(-score)[: self.restarts]
-        return [demos[i] for i in order]
-
-    def _continuous_demos(self, prob: DeformationProblem) -> list[np.ndarray]:
-        """Demo weights with the smallest D-weighted change that matches the executed
-        plan's position and phase velocity at the current phase."""
-        e_rows, _, _ = prob.continuity_rows(prob.given)  # rows E: E w = E w_given
-        target = e_rows @ prob.given
-        d_inv = np.linalg.inv(self.d_matrix) if self.covariance == "full" else np.diag(1.0 / np.diag(self.d_matrix))
-        gram = e_rows @ d_inv @ e_rows.T
-        out = []
-        for w_demo in self.promp.demo_weights:
-            lam = np.linalg.solve(gram + 1e-12 * np.eye(len(gram)), target - e_rows @ w_demo)
-            out.append(w_demo + d_inv @ e_rows.T @ lam)
-        return out
-
-    def _qp_step(self, prob: DeformationProblem, current: Evaluation, trust: np.ndarray, deadline: float):
-        """The QP step ``dw`` and its predicted leftover violation ``tau`` (m); (None, inf)
-        if ProxQP fails, or if the hard QP failed so close to ``deadline`` that the
-        elastic one (which costs about twice as much) would overrun it.
-
-        First with hard clearance rows; if that QP is infeasible (the linearised
-        margin cannot be met inside the trust region), again with elastic rows: one
-        shared slack ``tau >= 0`` enters every clearance row, ``G dw + tau >= h``,
-        priced at ``violation_price`` per metre, which minimises the largest violation.
-        """
-        s = self.scale
-        w = current.weights
-        g_rows, g_rhs = prob.clearance_rows(current, trust, self.rows_per_waypoint, self.target_slack)
-        l_rows, l_lo, l_hi = prob.limit_rows(w, trust)
-        c_rows, c_lo, c_hi = prob.continuity_rows(w)
-        soft = g_rows * s[None, :]
-        hard = np.vstack([l_rows, c_rows]) * s[None, :]
-        box = trust / s
-        hard_lo, hard_hi = self._reachable(hard, np.concatenate([l_lo, c_lo]), np.concatenate([l_hi, c_hi]), box)
-        grad = s * (2.0 * self.d_matrix @ (w - prob.mu))
-        if not self._elastic:
-            # a row asking for more than it can get is capped at 90 % of what it can
-            # get inside the box while the continuity rows hold (its gradient projected
-            # on their null space): the hard QP stays likely feasible and makes progress
-            e = c_rows * s[None, :]
-            free = soft - (soft @ e.T) @ np.linalg.solve(e @ e.T + 1e-12 * np.eye(len(e)), e)
-            attainable = np.abs(free) @ box
-            capped = np.minimum(g_rhs, np.where(g_rhs > 0, 0.9 * attainable, g_rhs))
-            tick = time.perf_counter()
-            x = self._proxqp(self.h_scaled, grad, np.vstack([soft, hard]), np.concatenate([capped, hard_lo]),
-                             np.concatenate([np.full(len(g_rhs), INF), hard_hi]), -box, box, max_iter=15)
-            if x is not None:
-                return x * s, float(np.max(g_rhs - capped, initial=0.0))
-            self._elastic = True  # proving infeasibility is slow: stay elastic for this solve
-            if time.perf_counter() + 2.0 * (time.perf_counter() - tick) > deadline:
-                return None, np.inf
-        n = len(w)
-        h = np.zeros((n + 1, n + 1))
-        h[:n, :n] = self.h_scaled
-        h[n, n] = 1.0
-        rows = np.zeros((len(soft) + len(hard), n + 1))
-        rows[:len(soft), :n], rows[:len(soft), n], rows[len(soft):, :n] = soft, 1.0, hard
-        x = self._proxqp(h, np.concatenate([grad, [self.violation_price]]), rows,
-                         np.concatenate([g_rhs, hard_lo]), np.concatenate([np.full(len(g_rhs), INF), hard_hi]),
-                         np.concatenate([-box, [0.0]]), np.concatenate([box, [current.clearance_violation + 1.0]]))
-        if x is None:
-            return None, np.inf
-        if x[n] < 1e-6:
-            self._elastic = False  # the margin is reachable again: hard rows are cheaper
-        return x[:n] * s, float(x[n])
-
-    @staticmethod
-    def _reachable(rows, lo, hi, box):
-        """Linear rows ``lo <= rows x <= hi`` that the plan violates now (``lo > 0`` or
-        ``hi < 0``: a goal or limit it does not meet yet) ask for at most 90 % of what
-        the trust box can give each row on its own, so that the QP stays feasible and
-        each step closes part of the gap; rows that hold keep their bounds."""
-        attainable = 0.9 * (np.abs(rows) @ box)
-        return np.where(lo > 0, np.minimum(lo, attainable), lo), np.where(hi < 0, np.maximum(hi, -attainable), hi)
-
-    @staticmethod
-    def _proxqp(h, g, rows, lo, hi, box_lo, box_hi, max_iter: int = 100):
-        """Solve ``min 1/2 x'Hx + g'x, lo <= rows x <= hi, box_lo <= x <= box_hi`` with
-        ProxQP (rows are normalised first); None unless solved."""
-        norms = np.maximum(np.linalg.norm(rows, axis=1), 1e-12)
-        rows, lo, hi = rows / norms[:, None], lo / norms, np.where(hi >= INF, INF, hi / norms)
-        qp = proxsuite.proxqp.dense.QP(len(g), 0, len(rows), True)
-        qp.settings.eps_abs = 1e-6
-        qp.settings.verbose = False
-        qp.settings.max_iter = max_iter
-        qp.init(h, g, None, None, rows, lo, hi, box_lo, box_hi, compute_preconditioner=False)
-        qp.solve()
-        if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
-            return None
-        return qp.results.x.copy()
-
-    @staticmethod
-    def _better(candidate: Evaluation, current: Evaluation, prob: DeformationProblem) -> bool:
-        """Filter acceptance: less violation, or still feasible with a lower objective."""
-        if candidate.violation < current.violation - 1e-6:
-            return True
-        if candidate.violation <= 0.0 and current.violation <= 0.0:
-            return prob.objective(candidate.weights) < prob.objective(current.weights)
-        return False
-
-    @staticmethod
-    def _pick(best: Evaluation, current: Evaluation, prob: DeformationProblem) -> Evaluation:
-        if current.violation < best.violation:
-            return current
-        if current.violation <= 0.0 and prob.objective(current.weights) <= prob.objective(best.weights):
-            return current
-        return best
-
-    def _result(self, ev: Evaluation, status: str, iterations: int, start: float, prob) -> Deformation:
+    def _result(self, ev: Evaluation, status: str, iterations: int, clock: Clock, start: str) -> Deformation:
         weights = ev.weights.copy()
         weights.setflags(write=False)
-        return Deformation(weights, ev.min_clearance(self.margin), status, iterations,
-                           time.perf_counter() - start, prob.objective(ev.weights))
+        return Deformation(weights, ev.min_clearance(), status, iterations, clock.wall(), ev.objective, start)
+
+
+def _accept(candidate: Evaluation, current: Evaluation) -> bool:
+    """Filter acceptance: less violation, or still feasible with a lower objective."""
+    if candidate.violation < current.violation - 1e-6:
+        return True
+    return candidate.feasible and current.feasible and candidate.objective < current.objective
+
+
+def _better(a: Evaluation, b: Evaluation) -> bool:
+    """``a`` is a better answer than ``b``: less violation, or as safe and cheaper."""
+    if a.violation < b.violation - 1e-9:
+        return True
+    return a.violation <= b.violation + 1e-9 and a.objective < b.objective
+
+
+def _same_plan(prob: DeformationProblem, a, b) -> bool:
+    """Whether two plans agree to ``UNCHANGED`` rad on every remaining phase (weights
+    bound positions: the basis is a partition of unity)."""
+    diff = np.abs(np.asarray(a) - np.asarray(b)) * prob.active
+    return bool(diff.max() <= UNCHANGED)
+
+
+def _check_positive(value, name: str, allow_zero: bool = False) -> None:
+    ok = np.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise InputError(f"{name} must be {'>= 0' if allow_zero else 'positive'}, got {value}")

@@ -251,7 +251,7 @@ class TemporalScaler:
             timing = self._arrival(phase, self.time)
         check = PathCheck(self.robot, self.promp, self.margin, phase, prediction, timing, self.n_checks,
                           hold=self.hold)
-        _, _, slack = check.clearance(weights, nearest=1)
+        slack = check.clearance(weights, nearest=1).slack
         worst = slack.min(axis=1)
         bad = np.flatnonzero(worst < 0.0)
         return (float(check.window[bad[0], 0]) if len(bad) else None), float(worst.min())

@@ -1,0 +1,163 @@
+"""Constraint piece: every link keeps ``margin`` from the forecast spheres, along the path.
+
+The clearance of a plan is checked by :class:`~armadapt.adapt.path.PathCheck` (a lower
+bound per window and body, between samples too). A sample at phase ``z`` whose
+nearest sphere is at distance ``d`` with inflation ``delta`` gives the row
+
+    d + (dd/dq) Psi(z)^T dw >= margin + delta + target_slack
+
+(``dd/dq = -n^T J_p`` from :meth:`armadapt.Robot.clearance`), the distance linearised in
+the step; ``target_slack`` asks a little beyond the margin while the plan is unsafe,
+so that steps land inside despite the curvature the linearisation misses (a tenth of
+it once the plan is safe: a margin kept 2 mm wider than asked costs objective). Rows come from each window's samples
+(the waypoint, or the fine phases of a refined window): per window the pairs with the
+least slack whose gradients point in different directions (|cos| < 0.95: the hand,
+fingers and wrist near one sphere all ask for the same motion, and one row says it),
+and only pairs a step inside the trust region can reach (their slack is less than
+``sum_i |dd/dq_i| trust_i``). The first window (the arm now) is fixed by continuity:
+no plan changes it, so it gives no rows and no violation, and :attr:`ClearanceState.inside_now`
+reports it instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .path import PathCheck, PathClearance
+from .rows import Rows, trust_per_joint
+
+
+@dataclass(frozen=True, eq=False)
+class ClearanceState:
+    """``path``: the checked plan; ``violation``: largest margin violation from the
+    second window on (m); ``inside_now``: the arm, as it moves now, is inside the margin;
+    ``min_clearance``: a lower bound on the clearance of the whole remaining path (m)."""
+
+    path: PathClearance
+    violation: float
+    inside_now: bool
+    min_clearance: float
+
+
+class LinkClearance:
+    """Whole-arm clearance rows from a :class:`PathCheck` (module docstring)."""
+
+    name = "clearance"
+
+    def __init__(self, path: PathCheck, rows_per_window: int = 2, target_slack: float = 2e-3, nearest: int = 3):
+        self.path = path
+        self.margin = path.margin
+        self.rows_per_window = int(rows_per_window)
+        self.target_slack = float(target_slack)
+        self.nearest = int(nearest)
+        self.nq, self.n_basis = path.nq, path.n_basis
+
+    def evaluate(self, w, jacobian: bool = False, near=None) -> ClearanceState:
+        """``near``: ``(state, step_reach, cushion)`` of a plan ``w`` differs from by a step
+        that moves each body at most ``step_reach`` (B,) m: pairs that ``state`` shows
+        clear by more than that plus ``cushion`` (B,) are not searched again (their
+        bound carries over; see :meth:`PathCheck.clearance`)."""
+        known = cushion = None
+        if near is not None:
+            state, reach, cushion = near
+            known = state.path.slack + self.margin - reach[None, :]
+        pc = self.path.clearance(w, jacobian, self.nearest, known, cushion)
+        later = pc.slack[1:]
+        violation = float(max(0.0, -later.min())) if later.size else 0.0
+        return ClearanceState(pc, violation, bool(pc.slack[0].min() < 0.0), pc.min_clearance(self.margin))
+
+    def rows(self, state: ClearanceState, trust: np.ndarray) -> Rows:
+        pc, path = state.path, self.path
+        target = self.target_slack if state.violation > 0.0 else 0.1 * self.target_slack
+        need = (pc.distance - pc.inflation[:, :, None] - self.margin - target)[1:]  # (J-1, B, k)
+        grad = pc.jacobian[1:]  # (J-1, B, k, nq)
+        reach = np.abs(grad) @ trust_per_joint(trust, self.nq)
+        keep = np.isfinite(need) & (need < reach + 1e-3)
+        j, b, k = np.nonzero(keep)
+        need, grad = need[j, b, k], grad[j, b, k]
+        order = np.lexsort((need, j))
+        picked = np.zeros(len(order), dtype=np.bool_)
+        _pick(j[order], grad[order], self.rows_per_window, picked)
+        chosen = order[picked]
+        phi = path.phi_fine[pc.sample[1:][j[chosen], b[chosen]]]
+        g = grad[chosen]
+        a = (g[:, :, None] * phi[:, None, :]).reshape(len(chosen), self.nq * self.n_basis)
+        return Rows(a, -need[chosen], np.full(len(chosen), np.inf), "soft")
+
+    def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
+        """Per (window after the first, body): its slack (m; >= 0 is safe) and the gradient
+        from its sample's nearest sphere, with the samples and motion bounds re-chosen at ``w``."""
+        pc = self.path.clearance(w, True, 1)
+        return self._values(pc.slack[1:], pc.jacobian[1:, :, 0], pc.sample[1:])
+
+    def frozen(self, w_ref):
+        """``constraint`` with the samples, spheres and motion bounds of ``w_ref`` held
+        fixed: the smooth problem whose linearisation the SQP steps take (the reference
+        solver works on it)."""
+        pc = self.path.clearance(w_ref, False, 1)
+        sample, sphere, infl = pc.sample[1:], pc.sphere[1:, :, 0], pc.inflation[1:]
+        j, b = np.nonzero(sphere >= 0)
+        centres = self.path.centers[1:][j, sphere[j, b]]
+        radii = self.path.radii[1:][j, sphere[j, b]]
+        caps = self.path.robot.capsule_clearance
+        n_body = caps.n_bodies
+        mask = np.zeros((len(j), n_body), dtype=bool)
+        mask[np.arange(len(j)), b] = True
+        far = np.minimum(pc.distance[1:, :, 0], self.path.activation) - infl - self.margin  # no sphere: a bound
+
+        def function(w):
+            q = self.path.phi_fine[sample[j, b]] @ self.path.promp.weight_matrix(w).T
+            near = caps.nearest(q, centres[:, None], radii[:, None], 1, True, np.inf, bodies=mask)
+            value = far.copy()
+            value[j, b] = near.distance[np.arange(len(j)), b, 0] - infl[j, b] - self.margin
+            grad_q = np.zeros(value.shape + (self.nq,))
+            grad_q[j, b] = near.jacobian[np.arange(len(j)), b, 0]
+            return self._values(value, grad_q, sample)
+        return function
+
+    def _values(self, value, grad_q, sample):
+        """Flattened values (finite) and their w-gradients (``grad_q`` through the basis at ``sample``)."""
+        phi = self.path.phi_fine[sample]  # (J-1, B, N)
+        grad = (grad_q[:, :, :, None] * phi[:, :, None, :]).reshape(-1, self.nq * self.n_basis)
+        finite = np.isfinite(value).reshape(-1)
+        return np.where(finite, value.reshape(-1), 1.0), np.where(finite[:, None], grad, 0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pick(window, grad, per_window, picked):  # pragma: no cover - compiled
+    """Candidates sorted by (window, need): per window the first ``per_window`` whose
+    gradients are not nearly parallel (|cos| >= 0.95) to one already picked there."""
+    n, nq = grad.shape
+    start = 0
+    while start < n:
+        stop = start
+        while stop < n and window[stop] == window[start]:
+            stop += 1
+        count = 0
+        for c in range(start, stop):
+            if count >= per_window:
+                break
+            norm = 0.0
+            for i in range(nq):
+                norm += grad[c, i] ** 2
+            if norm < 1e-12:  # a pair the joints cannot move (the base)
+                continue
+            distinct = True
+            for o in range(start, c):
+                if not picked[o]:
+                    continue
+                dot = 0.0
+                other = 0.0
+                for i in range(nq):
+                    dot += grad[c, i] * grad[o, i]
+                    other += grad[o, i] ** 2
+                if abs(dot) >= 0.95 * np.sqrt(norm * other):
+                    distinct = False
+                    break
+            if distinct:
+                picked[c] = True
+                count += 1
+        start = stop

@@ -1,0 +1,69 @@
+"""Rows of the deformation QP and the interface every constraint piece implements.
+
+A plan is a weight vector ``w`` (joint-major, ``q(z) = Psi(z)^T w``). At an SQP iterate
+``w`` each constraint piece emits rows ``lo <= A dw <= hi`` in the step ``dw``, linearised
+at ``w`` (exact for the pieces that are linear in ``w``), and says by how much ``w``
+violates it. The QP is assembled from a list of pieces (:class:`~armadapt.adapt.qp.StepQP`),
+separately from solving it, the way pink and mink build theirs:
+
+- ``evaluate(w, jacobian)``: the piece's state at ``w`` (what its rows and violation need;
+  ``jacobian=False`` when only the violation is wanted, e.g. for a candidate step);
+- ``rows(state, trust)``: its rows, given the per-weight trust region ``trust`` (rad):
+  rows that no step inside the trust region can make active may be left out;
+- ``state.violation``: >= 0, in the piece's own units (m, rad, rad/s);
+- ``constraint(w)``: every row as a function ``g(w) >= 0`` with its gradient, for the
+  SciPy reference (:mod:`armadapt.adapt.reference`).
+
+Kinds: ``"equality"`` rows (lo = hi), ``"hard"`` rows, and ``"soft"`` rows (clearance)
+that share one elastic slack when the linearised margin cannot be met in the trust
+region.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+KINDS = ("equality", "hard", "soft")
+
+
+@dataclass(frozen=True, eq=False)
+class Rows:
+    """``lo <= A dw <= hi`` (``hi`` may be inf), of one ``kind``."""
+
+    A: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    kind: str = "hard"
+
+    @classmethod
+    def empty(cls, n: int, kind: str = "hard") -> Rows:
+        return cls(np.zeros((0, n)), np.zeros(0), np.zeros(0), kind)
+
+    def __len__(self) -> int:
+        return len(self.lo)
+
+    @staticmethod
+    def stack(parts, n: int, kind: str) -> Rows:
+        """All rows of ``parts`` of this ``kind`` in one block."""
+        mine = [p for p in parts if p.kind == kind and len(p)]
+        if not mine:
+            return Rows.empty(n, kind)
+        return Rows(np.vstack([p.A for p in mine]), np.concatenate([p.lo for p in mine]),
+                    np.concatenate([p.hi for p in mine]), kind)
+
+
+def joint_rows(basis_rows: np.ndarray, joints: np.ndarray, n_joints: int) -> np.ndarray:
+    """Rows in ``w`` that apply ``basis_rows[r]`` (N,) to joint ``joints[r]``'s weights:
+    ``(R, n_joints * N)``, zero elsewhere (weights are joint-major)."""
+    count, n = basis_rows.shape
+    out = np.zeros((count, n_joints, n))
+    out[np.arange(count), joints] = basis_rows
+    return out.reshape(count, n_joints * n)
+
+
+def trust_per_joint(trust: np.ndarray, n_joints: int) -> np.ndarray:
+    """Largest weight step per joint (rad): normalised basis functions move a joint by at
+    most its largest weight change, so this bounds ``|dq_i(z)|`` at every phase."""
+    return np.asarray(trust).reshape(n_joints, -1).max(axis=1)

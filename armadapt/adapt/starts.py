@@ -1,0 +1,117 @@
+"""Structurally different plans to start the SQP from, built and ranked cheaply.
+
+The problem is not convex: a link can pass an obstacle on either side, and an SQP
+started on the wrong side stalls with the link still inside. The paper starts from the
+demonstration that keeps the most distance; here the candidates are
+
+- the executed plan ("given"), the previous replan's plan ("previous"), the taught motion
+  from here ("returned", ``P(mu_w)``) and the demonstrations ("demo k");
+- detours: for the pair (window, body) that violates the margin most, each of the
+  ``n_joints`` joints that move the blocked link most (largest ``|dd/dq_i|``) is bumped
+  both ways: toward the free side by what the linearised margin asks, and the other way
+  around the sphere (far enough to pass it). A bump is a Gaussian over the basis
+  centres around the blocked phase (width ``BUMP``), scaled so that the joint moves by
+  the amplitude there.
+
+Every candidate is moved to continue the executed plan exactly (and to end at the goal
+when one is kept; :meth:`~armadapt.adapt.problem.DeformationProblem.matched`). They are
+ranked by a cheap estimate of their violation on the windows the executed plan
+violates: the distance of every blocked body at those waypoints to the bounding balls
+of the forecast steps (one ball per step instead of 50 particles: conservative, and
+fifty times cheaper), plus their joint-limit violation; ties go to the lower objective.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .problem import DeformationProblem, Evaluation
+
+BUMP = 0.15  # phase: width of a detour bump
+MOST, LEAST = 1.5, 0.05  # rad: largest and smallest detour amplitude
+
+
+@dataclass(frozen=True, eq=False)
+class Start:
+    name: str
+    weights: np.ndarray
+    score: float  # estimated violation (m-ish; 0 = looks safe)
+    objective: float
+
+
+def _worst_pair(prob: DeformationProblem, ev: Evaluation):
+    """(phase, body, dd/dq (nq,), slack) of the most violated sample after the first window."""
+    pc = ev.clearance.path
+    slack = pc.slack.copy()
+    slack[0] = np.inf
+    j, b = np.unravel_index(np.argmin(slack), slack.shape)
+    return prob.path.z_fine[pc.sample[j, b]], b, pc.jacobian[j, b, 0], float(slack[j, b])
+
+
+def detours(prob: DeformationProblem, ev: Evaluation, n_joints: int = 3) -> list[tuple[str, np.ndarray]]:
+    """Bumps of the joints that move the most violated link (module docstring)."""
+    z, body, grad, slack = _worst_pair(prob, ev)
+    if not np.all(np.isfinite(grad)) or np.max(np.abs(grad)) < 1e-9:
+        return []
+    need = max(-slack, 0.0) + prob.link_clearance.target_slack + 0.02
+    around = need + 2.0 * (prob.margin + 0.1)  # to the far side of the sphere
+    basis = prob.promp.basis
+    shape = np.exp(-(((basis.centers - z) / BUMP) ** 2)) * prob.active[: prob.n_basis]
+    shape /= max(float(basis(z) @ shape), 1e-9)  # the joint moves by the amplitude at z
+    order = np.argsort(-np.abs(grad))[:n_joints]
+    out = []
+    for i in order:
+        if abs(grad[i]) < 0.1 * np.max(np.abs(grad)):
+            break
+        for label, side, amount in (("near", 1.0, need), ("around", -1.0, around)):
+            amplitude = side * np.sign(grad[i]) * np.clip(amount / abs(grad[i]), LEAST, MOST)
+            w = ev.weights.copy()
+            w[i * prob.n_basis:(i + 1) * prob.n_basis] += amplitude * shape
+            out.append((f"detour {prob.promp.joint_names[i]} {label}", w))
+    return out
+
+
+def candidates(prob: DeformationProblem, ev: Evaluation, previous=None, demos=True,
+               n_joints: int = 3) -> list[tuple[str, np.ndarray]]:
+    """Every candidate start, matched to the executed plan (module docstring)."""
+    names, plans = ["returned"], [prob.mu]
+    if previous is not None:
+        names.append("previous")
+        plans.append(np.asarray(previous, dtype=float))
+    if demos:
+        names += [f"demo {k}" for k in range(len(prob.promp.demo_weights))]
+        plans += list(prob.promp.demo_weights)
+    for name, w in detours(prob, ev, n_joints):
+        names.append(name)
+        plans.append(w)
+    matched = prob.matched(np.array(plans))
+    return [("given", ev.weights)] + list(zip(names, matched, strict=True))
+
+
+def ranked(prob: DeformationProblem, ev: Evaluation, options: list[tuple[str, np.ndarray]]) -> list[Start]:
+    """``options`` ranked by their estimated violation, then objective (module docstring)."""
+    pc = ev.clearance.path
+    blocked = pc.slack < 0.0
+    blocked[0] = False
+    windows = np.flatnonzero(blocked.any(axis=1))
+    weights = np.array([w for _, w in options])
+    limit = prob.limits.violations(weights)
+    if len(windows):
+        path = prob.path
+        n_opt, n_win = len(options), len(windows)
+        q = np.einsum("jn,cdn->cjd", path.phi[windows], prob.promp.weight_matrix(weights)).reshape(-1, prob.nq)
+        centres = np.tile(path.groups.centre[windows], (n_opt, 1, 1))
+        radii = np.tile(path.groups.radius[windows], (n_opt, 1))
+        mask = np.tile(blocked[windows], (n_opt, 1))
+        clr = prob.robot.capsule_clearance.nearest(q, centres, radii, 1, False, path.activation, bodies=mask)
+        d = np.where(mask, clr.distance[:, :, 0], np.inf).reshape(n_opt, n_win, -1)
+        clear = np.maximum(prob.margin - d.min(axis=(1, 2)), 0.0)
+    else:
+        clear = np.zeros(len(options))
+    score = clear + limit
+    e = weights - prob.mu
+    objective = np.einsum("ci,ij,cj->c", e, prob.d_matrix, e)
+    order = np.lexsort((objective, np.round(score, 3)))
+    return [Start(options[k][0], weights[k], float(score[k]), float(objective[k])) for k in order]

@@ -1,0 +1,186 @@
+"""Constraint pieces of the deformation QP, checked against independent truth: finite
+differences for their rows, dense sampling for the bounds between samples, and the two
+QP engines against each other."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import armadapt as aa
+from armadapt.adapt.continuity import Continuity
+from armadapt.adapt.goal import Goal, demonstrated_tolerance
+from armadapt.adapt.limits import JointLimits
+from armadapt.adapt.path import PathCheck
+from armadapt.adapt.qp import StepQP
+from armadapt.adapt.rows import Rows
+from armadapt.adapt.spatial import SpatialDeformer
+
+STEP = 1e-6  # rad, finite-difference step
+
+
+@pytest.fixture(scope="module")
+def promp():
+    return aa.ProMP.load("scenes/pick_place/F_to_E.promp.json")
+
+
+def _perturbed(promp, seed, size=0.05):
+    return promp.mu_w + size * np.random.default_rng(seed).standard_normal(promp.n_weights)
+
+
+def _fd_rows(function, w):
+    """Jacobian of ``function(w)`` (vector) by central differences."""
+    cols = []
+    for i in range(len(w)):
+        e = np.zeros(len(w))
+        e[i] = STEP
+        cols.append((function(w + e) - function(w - e)) / (2 * STEP))
+    return np.array(cols).T
+
+
+def test_limit_rows_match_finite_differences(panda, promp):
+    piece = JointLimits(panda, promp, 0.2, 1.0 / promp.duration, n_samples=32)
+    w = _perturbed(promp, 0)
+    state = piece.evaluate(w)
+    rows = piece.rows(state, np.full(len(w), 10.0))  # a trust region that reaches every row
+    assert len(rows) == 2 * 32 * promp.n_joints
+    # each row is d(q or dq at a sample)/dw: its value at w + e equals row @ e (exactly linear)
+    def values(x):
+        s = piece.evaluate(x)
+        return np.concatenate([s.q.T.ravel(), s.dq.T.ravel()])
+    fd = _fd_rows(values, w)
+    k, i = np.meshgrid(np.arange(32), np.arange(promp.n_joints), indexing="ij")
+    order = np.concatenate([i.ravel() * 32 + k.ravel(), 32 * promp.n_joints + i.ravel() * 32 + k.ravel()])
+    assert np.allclose(rows.A, fd[order], atol=1e-7)
+
+
+def test_limits_hold_between_the_samples(panda, promp):
+    """A plan the piece calls feasible keeps its limits at 4000 phases, not only at its 32
+    samples: the pads bound what happens in between."""
+    piece = JointLimits(panda, promp, 0.0, 1.0 / promp.duration, n_samples=32)
+    w = promp.mu_w.copy()
+    state = piece.evaluate(w)
+    z = np.linspace(0.0, 1.0, 4000)
+    q, dq = promp.trajectory(w, z), promp.trajectory(w, z, 1)
+    for i in range(promp.n_joints):
+        # between samples q never exceeds the chord by more than the pad
+        chord = np.interp(z, piece.z, state.q[:, i])
+        assert np.all(np.abs(q[:, i] - chord) <= state.pad_q[i] + 1e-12)
+        chord_v = np.interp(z, piece.z, state.dq[:, i])
+        assert np.all(np.abs(dq[:, i] - chord_v) <= state.pad_v[i] + 1e-12)
+
+
+def test_basis_derivative_bounds_hold_densely(promp):
+    z = np.linspace(0.0, 1.0, 20001)
+    basis = promp.basis
+    for order in (0, 1, 2):
+        assert np.all(np.abs(basis(z, order)) <= basis.derivative_bound(order)[None, :])
+    third = np.gradient(basis(z, 2), z, axis=0)
+    assert np.all(np.abs(third[5:-5]) <= basis.derivative_bound(3)[None, :])
+
+
+def test_continuity_rows_match_finite_differences(promp):
+    piece = Continuity(promp, 0.35, promp.mu_w, 1.0 / promp.duration)
+    w = _perturbed(promp, 1)
+    rows = piece.rows(piece.evaluate(w), np.ones(len(w)))
+    def errors(x):
+        s = piece.evaluate(x)
+        return np.concatenate([s.position_error, s.velocity_error])
+    fd = _fd_rows(errors, w)
+    assert np.allclose(rows.A, fd, atol=1e-7)
+    err = np.concatenate([piece.evaluate(w).position_error, piece.evaluate(w).velocity_error])
+    assert np.allclose(rows.lo, -piece.tol - err) and np.allclose(rows.hi, piece.tol - err)
+
+
+def test_goal_rows_match_finite_differences_and_the_tolerance_bounds_the_tool(panda, promp):
+    goal = promp.mean([1.0])[0]
+    tol = demonstrated_tolerance(panda, promp, goal)
+    assert np.all(tol > 0) and np.all(tol <= 2 * promp.std([1.0])[0] + 1e-12)
+    # the worst corner of the tolerance box moves the tool about 1 cm at most
+    rng = np.random.default_rng(2)
+    corners = goal + tol * rng.choice([-1.0, 1.0], (200, promp.n_joints))
+    moved = np.linalg.norm(panda.tool_position(corners) - panda.tool_position(goal), axis=1)
+    assert moved.max() <= 0.0105
+    piece = Goal(promp, goal, tol, 0.05)
+    w = _perturbed(promp, 3)
+    rows = piece.rows(piece.evaluate(w), np.ones(len(w)))
+    fd = _fd_rows(lambda x: np.concatenate([piece.evaluate(x).position_error, piece.evaluate(x).end_velocity]), w)
+    assert np.allclose(rows.A, fd, atol=1e-7)
+
+
+def test_clearance_rows_match_finite_differences(panda, promp):
+    """Each row is the gradient of its sample's distance to its sphere, in the weights."""
+    z_mid = promp.mean([0.5])[0]
+    centre = panda.tool_position(z_mid) + [0.0, 0.0, -0.12]
+    pred = aa.Prediction.static(centre, 0.06, horizon=4.0)
+    deformer = SpatialDeformer(panda, promp, goal_tolerance=None)
+    prob = deformer.problem(0.1, promp.mu_w, pred, 1.0 / promp.duration)
+    w = _perturbed(promp, 4, 0.01)
+    state = prob.link_clearance.evaluate(w, jacobian=True)
+    rows = prob.link_clearance.rows(state, np.full(len(w), 0.5))
+    assert len(rows) > 3
+    pc = state.path
+    caps = panda.capsule_clearance
+    checked = 0
+    for r in range(len(rows)):
+        # find the (window, body, sphere) this row came from by its right-hand side
+        need = pc.distance - pc.inflation[:, :, None] - prob.margin - prob.link_clearance.target_slack
+        j, b, k = np.argwhere(np.isclose(-need, rows.lo[r], rtol=0, atol=1e-12))[0]
+        sample, sphere = pc.sample[j, b], pc.sphere[j, b, k]
+        phi = prob.path.phi_fine[sample]
+        centre_s, radius_s = prob.path.centers[j, sphere], prob.path.radii[j, sphere]
+
+        def distance(x, phi=phi, b=b, c=centre_s, rad=radius_s):
+            q = phi @ promp.weight_matrix(x).T
+            return np.array([caps.evaluate(q[None], c[None], rad).distance[0, b, 0]])
+        fd = _fd_rows(distance, w)[0]
+        assert np.allclose(rows.A[r], fd, atol=1e-5), (j, b, k)
+        checked += 1
+    assert checked == len(rows)
+
+
+spheres = st.tuples(st.floats(0.2, 0.8), st.floats(-0.4, 0.4), st.floats(-0.3, 0.4), st.floats(0.03, 0.1))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(sphere=spheres, phase=st.floats(0.0, 0.9), seed=st.integers(0, 1000))
+def test_path_slack_is_a_lower_bound_between_samples(panda, promp, sphere, phase, seed):
+    """The path check's slack per window bounds the true capsule distance at every phase
+    of the window (checked at 8 times the fine resolution) for random plans."""
+    x, y, zc, r = sphere
+    pred = aa.Prediction.static([x, y, zc], r, horizon=5.0)
+    w = _perturbed(promp, seed, 0.1)
+    check = PathCheck(panda, promp, 0.1, phase, pred, 1.0 / promp.duration)
+    pc = check.clearance(w, nearest=1)
+    z = np.linspace(phase, 1.0, 8 * len(check.z_fine))
+    d = panda.clearance_batch(promp.trajectory(w, z), [[x, y, zc]], r).distance[:, :, 0]  # (Z, B)
+    for j, (lo, hi) in enumerate(check.window):
+        inside = (z >= lo - 1e-12) & (z <= hi + 1e-12)
+        assert np.all(d[inside].min(axis=0) >= pc.slack[j] + check.margin - 1e-9)
+
+
+def _random_qp(seed, n=12, m=20):
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((m, n))
+    soft = Rows(a[: m // 2], rng.uniform(-0.3, 0.5, m // 2), np.full(m // 2, np.inf), "soft")
+    hard = Rows(a[m // 2:], rng.uniform(-1.0, -0.1, m - m // 2), rng.uniform(0.1, 1.0, m - m // 2), "hard")
+    return rng.standard_normal(n), [soft, hard]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_two_qp_engines_agree(seed):
+    grad, rows = _random_qp(seed)
+    n = len(grad)
+    scale = np.full(n, 0.5)
+    h = 2.0 * np.eye(n)
+    trust, active = np.full(n, 0.8), np.ones(n, dtype=bool)
+    steps = [StepQP(h, scale, engine=engine).solve(grad, rows, trust, active, 1.0) for engine in ("daqp", "proxqp")]
+    assert all(s is not None for s in steps)
+    assert np.allclose(steps[0].dw, steps[1].dw, atol=2e-4)
+    assert steps[0].tau == pytest.approx(steps[1].tau, abs=2e-5)
+    assert np.all(np.abs(steps[0].dw) <= trust + 1e-9)
+
+
+def test_qp_engine_is_checked():
+    with pytest.raises(aa.ArmadaptError, match="engine"):
+        StepQP(np.eye(2), np.ones(2), engine="cplex")
