@@ -7,8 +7,9 @@ ended, so there are no gaps or jumps), and adapts it to the person:
 - ``"none"``: plain ProMP execution at the nominal rate (the paper's mode N);
 - ``"spatial"``: deforms the motion (:class:`~armadapt.adapt.spatial.SpatialDeformer`,
   mode D); if no safe plan is found in time it keeps the best one found and says so;
-  with ``deformer_options={"goal_tolerance": rad}`` every deformed motion still ends
-  where it was taught to (the end of its weights when it began: ``adapter.goal``);
+  every deformed motion still ends where it was taught to (the end of its weights when
+  it began: ``adapter.goal``), within the demonstrated spread, unless
+  ``deformer_options={"goal_tolerance": None}`` frees the end as in the paper;
 - ``"temporal"``: slows and stops along the unchanged path
   (:class:`~armadapt.adapt.temporal.TemporalScaler`, mode T);
 - ``"hybrid"``: deforms first; where the deformer finds no safe plan in time, or the
@@ -70,6 +71,17 @@ class Command:
     status: str
     motion: int = 0
     rate: float = 0.0
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """A finished motion: which one, when (s), and how far it ended from where it was
+    taught to end: largest joint error (rad) and tool position error (m)."""
+
+    motion: int
+    time: float
+    joint_error: float
+    tool_error: float
 
 
 @dataclass(frozen=True)
@@ -136,6 +148,7 @@ class Adapter:
         self.dwell_until: float | None = None
         self.done = False
         self.completed = 0
+        self.arrivals: list[Arrival] = []
         self.last_seen = -math.inf
         self.next_replan = -math.inf
         self.plan_status = "executing"
@@ -222,6 +235,9 @@ class Adapter:
 
     def _finish_motion(self, t: float) -> Command:
         self.phase, self.completed = 1.0, self.completed + 1
+        end = self.motions[self.motion].trajectory(self.weights, [1.0])[0]
+        tool = float(np.linalg.norm(self.robot.tool_position(end) - self.robot.tool_position(self.goal)))
+        self.arrivals.append(Arrival(self.motion, t, float(np.abs(end - self.goal).max()), tool))
         cmd = self._command(0.0, 0.0, "dwell")
         self.dwell_until = t + self.dwells[self.motion]
         if self.dwells[self.motion] <= 0.0:

@@ -42,7 +42,9 @@ class AdapterSpec:
     n_particles: int = 50
     time_budget: float = 0.01
     ssm: bool = True
-    goal_tolerance: float | None = None  # rad: deformed motions still end at their taught pose
+    # where a deformed motion must end: "demonstrated" (within the demonstrations' spread,
+    # at most 1 cm at the tool), a tolerance in rad for every joint, or "free" (the paper's)
+    goal_tolerance: float | str = "demonstrated"
 
 
 @dataclass(frozen=True)
@@ -197,6 +199,9 @@ def _section(doc, cls, name, fail, extra=None):
             known = ", ".join(k for k in fields if k not in (extra or {}))
             fail(f"{name}.{key}: unknown key (known: {known})")
         default = fields[key].default
+        if key == "goal_tolerance":
+            values[key] = _goal_tolerance(value, f"{name}.{key}", fail)
+            continue
         if isinstance(default, bool):
             if not isinstance(value, bool):
                 fail(f"{name}.{key} must be true or false, got {value!r}")
@@ -210,6 +215,20 @@ def _section(doc, cls, name, fail, extra=None):
                 fail(f"{name}.{key} must be positive, got {value}")
         values[key] = value
     return cls(**values)
+
+
+def _goal_tolerance(value, name, fail):
+    """``"demonstrated"``, ``"free"`` or a tolerance >= 0 rad."""
+    if isinstance(value, str):
+        if value not in ("demonstrated", "free"):
+            fail(f"{name} must be \"demonstrated\", \"free\" or a number of radians, got {value!r}")
+        return value
+    return _number(value, name, fail, minimum=0.0)
+
+
+def goal_option(value):
+    """A scene's ``goal_tolerance`` as :class:`~armadapt.SpatialDeformer` takes it."""
+    return None if value == "free" else value
 
 
 def _number(value, name, fail, minimum=None) -> float:

@@ -83,16 +83,20 @@ def _motion_ends(adapter, hands):
     return ends
 
 
-def test_a_goal_tolerance_makes_deformed_motions_arrive(panda, motions):
-    """The person works at box E, where the F->E motion ends: free deformation ends it
-    elsewhere; with a goal tolerance every motion ends at its taught pose."""
+def test_deformed_motions_arrive_by_default(panda, motions):
+    """The person works at box E, where the F->E motion ends: the paper's free
+    deformation ends it elsewhere; by default every motion ends at its taught pose,
+    within the demonstrated spread (at most 1 cm at the tool)."""
     hands = _human_stream(16.0)
-    free = _motion_ends(aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", dwell=[0.5, 0.3]), hands)
+    options = {"clock": "modelled"}
+    free = _motion_ends(aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", dwell=[0.5, 0.3],
+                                   deformer_options={**options, "goal_tolerance": None}), hands)
     assert max(err for _, err in free) > 0.05  # the scene really moves the end
-    pinned = _motion_ends(aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", dwell=[0.5, 0.3],
-                                     deformer_options={"goal_tolerance": 0.01, "time_budget": 0.05}), hands)
-    assert len(pinned) >= 2
-    assert max(err for _, err in pinned) <= 0.01 + 1e-4
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", dwell=[0.5, 0.3], deformer_options=options)
+    tolerance = max(d.goal_tolerances(d.mean_goal).max() for d in adapter.deformers)
+    arrived = _motion_ends(adapter, hands)
+    assert len(arrived) >= 2
+    assert max(err for _, err in arrived) <= tolerance + 1e-4
 
 
 def test_a_lost_hand_slows_the_robot_to_a_stop(panda, motions):

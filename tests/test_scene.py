@@ -54,8 +54,8 @@ def _copy(tmp_path):
         ("n_particles = 50", "n_particles = 50.5", "adapter.n_particles must be a whole number"),
         ("n_particles = 50", "n_particles = 0", "adapter.n_particles must be a whole number >= 1"),
         ("ssm = true", "ssm = 1", "adapter.ssm must be true or false"),
-        ("ssm = true", "ssm = true\ngoal_tolerance = -0.01", "adapter.goal_tolerance must be >= 0.0"),
-        ("ssm = true", "ssm = true\ngoal_tolerance = 0", "adapter.goal_tolerance must be positive"),
+        ('goal_tolerance = "demonstrated"', "goal_tolerance = -0.01", "adapter.goal_tolerance must be >= 0.0"),
+        ('goal_tolerance = "demonstrated"', 'goal_tolerance = "loose"', 'adapter.goal_tolerance must be "demonstrated"'),
         ("dropout = 0.02", "dropout = 1.5", "human.dropout must be in [0, 1)"),
         ("shared_cycles = 6", "shared_cycles = 6\nwarp = 9", "simulation.warp: unknown key"),
     ],
@@ -70,11 +70,12 @@ def test_scene_errors_name_file_and_field(tmp_path, old, new, message):
     assert str(path) in str(info.value)
 
 
-def test_goal_tolerance_is_optional(tmp_path):
-    assert Scene.load("pick_place").adapter.goal_tolerance is None  # the paper's free end
-    path = _copy(tmp_path)
-    path.write_text(path.read_text().replace("ssm = true", "ssm = true\ngoal_tolerance = 0.01"))
-    assert Scene.load(path).adapter.goal_tolerance == 0.01
+def test_motions_arrive_unless_the_scene_frees_them(tmp_path):
+    assert Scene.load("pick_place").adapter.goal_tolerance == "demonstrated"
+    for text, expected in (("0.01", 0.01), ('"free"', "free"), ('"demonstrated"', "demonstrated")):
+        path = _copy(tmp_path)
+        path.write_text(path.read_text().replace('goal_tolerance = "demonstrated"', f"goal_tolerance = {text}"))
+        assert Scene.load(path).adapter.goal_tolerance == expected
 
 
 def test_missing_and_broken_files(tmp_path):

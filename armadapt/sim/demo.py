@@ -21,6 +21,7 @@ TABLE = (
     ("time_in_margin", "in margin [s]", "{:.2f}"),
     ("contacts", "contacts", "{:.1f}"),
     ("robot_motions", "motions", "{:.1f}"),
+    ("delivered", "delivered", "{:.1f}"),
     ("robot_idle", "robot idle [s]", "{:.1f}"),
     ("human_idle", "human idle [s]", "{:.1f}"),
     ("path_per_assembly", "path/assembly [m]", "{:.2f}"),

@@ -5,16 +5,20 @@ from __future__ import annotations
 import numpy as np
 
 STILL = 1e-3  # rad/s: a robot whose every joint is slower than this is idle
+DELIVERY_TOLERANCE = 0.015  # m: a motion that ends with the tool this close to its taught end delivered its part
 
 
 def run_metrics(t, qd, separation, hand, margin, completed, human_wait, assemblies, replan_times,
-                replan_period, deviation_rms, deviation_ee) -> dict:
+                replan_period, deviation_rms, deviation_ee, arrivals=()) -> dict:
     """Metrics of one run (SI units).
 
     ``min_separation``: smallest distance between any robot link (mesh model) and the
     hand sphere. ``time_in_margin``: time spent closer than ``margin``. ``contacts``:
     how often the separation dropped to zero or below. ``robot_motions``: completed
-    motions. ``robot_idle``/``human_idle``: time the robot stood still (dwells
+    motions; ``delivered``: those that ended with the tool within ``DELIVERY_TOLERANCE``
+    of where they were taught to end (``arrivals``: :class:`~armadapt.adapter.Arrival`),
+    ``end_error_max``: the largest such tool error (m). ``robot_idle``/``human_idle``:
+    time the robot stood still (dwells
     included) / the person waited for the robot. ``path_per_assembly``: hand path
     length per completed task cycle. ``deviation_rms``/``deviation_ee_max``: how far the
     executed motion left the ProMP mean (rad RMS over moving samples; m, tool).
@@ -34,6 +38,8 @@ def run_metrics(t, qd, separation, hand, margin, completed, human_wait, assembli
         "time_in_margin": float(np.sum(dt[inside])),
         "contacts": contacts,
         "robot_motions": int(completed),
+        "delivered": int(sum(a.tool_error <= DELIVERY_TOLERANCE for a in arrivals)),
+        "end_error_max": float(max((a.tool_error for a in arrivals), default=0.0)),
         "robot_idle": float(np.sum(dt[idle])),
         "human_idle": float(human_wait),
         "assemblies": int(assemblies),

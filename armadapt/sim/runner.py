@@ -22,7 +22,7 @@ from ..adapt.ssm import SpeedSeparationMonitor
 from ..errors import InputError
 from ..human.predictor import HumanPredictor
 from ..robot import Robot
-from ..scene import Scene
+from ..scene import Scene, goal_option
 from .human import HumanParams, SimulatedHuman
 from .metrics import run_metrics
 from .run import FORMAT_NAME, FORMAT_VERSION, Run
@@ -78,7 +78,8 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     adapter = Adapter(robot, motions, predictor, mode, dwell=scene.dwell, margin=spec.margin,
                       replan_period=spec.replan_period, horizon=spec.horizon, forecast_dt=spec.forecast_dt,
                       n_particles=spec.n_particles,
-                      deformer_options={"time_budget": spec.time_budget, "goal_tolerance": spec.goal_tolerance},
+                      deformer_options={"time_budget": spec.time_budget,
+                                        "goal_tolerance": goal_option(spec.goal_tolerance), "clock": "modelled"},
                       ssm=SpeedSeparationMonitor() if spec.ssm else None, threaded=threaded,
                       prediction_seed=seed)
     goals = scene.goals()
@@ -113,7 +114,7 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     waits = sum(min(s.t1, t_end) - s.t0 for s in human.segments if s.kind == "wait" and s.t0 < t_end)
     metrics = run_metrics(arrays["t"], arrays["qd"], arrays["separation"], arrays["hand"], spec.margin,
                           adapter.completed, waits, min(human.cycles_done, cycles), adapter.replan_times,
-                          spec.replan_period, deviation_rms, deviation_ee)
+                          spec.replan_period, deviation_rms, deviation_ee, adapter.arrivals)
     header = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
