@@ -159,6 +159,22 @@ def test_path_slack_is_a_lower_bound_between_samples(panda, promp, sphere, phase
         assert np.all(d[inside].min(axis=0) >= pc.slack[j] + check.margin - 1e-9)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_curvature_bound_holds_for_every_body_point(panda, promp, seed):
+    """|x''| of capsule end points along a random plan (finite differences at 20000
+    phases) never exceeds the bound the path check uses."""
+    w = _perturbed(promp, seed, 0.2)
+    check = PathCheck(panda, promp, 0.1, 0.0, aa.Prediction.static([3.0, 3.0, 3.0], 0.1), 1.0 / promp.duration)
+    bound = check.curvature(w)
+    z = np.linspace(0.0, 1.0, 20001)
+    a, b = panda.capsule_clearance.world_segments_batch(promp.trajectory(w, z))
+    h = z[1] - z[0]
+    body = panda.capsule_clearance.primitive_body
+    for ends in (a, b):
+        second = np.linalg.norm(ends[2:] - 2 * ends[1:-1] + ends[:-2], axis=2) / h**2  # (Z-2, P)
+        assert np.all(second.max(axis=0) <= bound[body] * 1.001 + 1e-6)
+
+
 def _random_qp(seed, n=12, m=20):
     rng = np.random.default_rng(seed)
     a = rng.standard_normal((m, n))

@@ -20,9 +20,10 @@ CLOCKS = ("wall", "modelled")
 
 # modelled seconds per piece of work (median on the project's 2-core bench machine)
 MODELLED_COST = {
-    "evaluate": 0.25e-3,  # a plan checked against every piece, with Jacobians
-    "qp": 0.35e-3,  # one ProxQP step
-    "starts": 0.25e-3,  # the candidate starts built and ranked
+    "problem": 0.4e-3,  # the replan's problem set up (grids, spheres, pieces)
+    "evaluate": 0.4e-3,  # a plan checked against every piece, with Jacobians
+    "qp": 0.35e-3,  # one SQP step's rows assembled and its QP solved
+    "starts": 0.7e-3,  # the candidate starts built and ranked
 }
 
 

@@ -153,14 +153,10 @@ class PathCheck:
     def curvature(self, w) -> np.ndarray:
         """(B,): ``M_b``, a bound on ``|d^2 x / dz^2|`` of any point of body b (m per unit
         phase squared) over the rest of the plan (module docstring)."""
-        wm = self.promp.weight_matrix(w)
-        spread = np.abs(wm - 0.5 * (wm.max(axis=1, keepdims=True) + wm.min(axis=1, keepdims=True)))
-        m3 = spread @ self.b3  # bounds the third phase derivative of each joint
-        q1 = np.abs(self.dphi_fine @ wm.T).max(axis=0) + self.h_fine**2 / 8.0 * m3
-        q2 = np.abs(self.ddphi_fine @ wm.T).max(axis=0) + 0.5 * self.h_fine * m3
-        lever = self.lever
-        carried = (lever > 0) * q1[None, :]
-        return lever @ q2 + 2.0 * lever.max(axis=1) * carried.sum(axis=1) ** 2
+        out = np.empty(len(self.lever))
+        _curvature(self.promp.weight_matrix(w), self.dphi_fine, self.ddphi_fine, self.b3, self.h_fine, self.lever,
+                   out)
+        return out
 
     def clearance(self, w, jacobian: bool = False, nearest: int = 3, known: np.ndarray | None = None,
                   cushion: np.ndarray | None = None) -> PathClearance:
@@ -387,3 +383,35 @@ def _gather_spheres(points, radius, lo, hi, centers, radii, g_centre, g_radius):
                 for r in range(3):
                     centers[j, slot, r] = points[s, k, r] if inside else FAR
                 radii[j, slot] = radius + grow[s, k] if inside else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _curvature(wm, dphi, ddphi, b3, h, lever, out):  # pragma: no cover - compiled
+    """``out[b] = sum_i rho_bi Q2_i + 2 max_i rho_bi (sum_i carried Q1_i)^2`` with ``Q1``, ``Q2``
+    the largest ``|q'|``, ``|q''|`` of each joint over the fine grid, padded for what lies
+    between fine phases by the third-derivative bound ``M3_i = sum_n b3_n |w_in - c_i|``."""
+    nq, n = wm.shape
+    q1, q2 = np.zeros(nq), np.zeros(nq)
+    for i in range(nq):
+        lo, hi = np.inf, -np.inf
+        for k in range(n):
+            lo, hi = min(lo, wm[i, k]), max(hi, wm[i, k])
+        m3 = 0.0
+        for k in range(n):
+            m3 += b3[k] * abs(wm[i, k] - 0.5 * (lo + hi))
+        for f in range(dphi.shape[0]):
+            v, a = 0.0, 0.0
+            for k in range(n):
+                v += dphi[f, k] * wm[i, k]
+                a += ddphi[f, k] * wm[i, k]
+            q1[i], q2[i] = max(q1[i], abs(v)), max(q2[i], abs(a))
+        q1[i] += h * h / 8.0 * m3
+        q2[i] += 0.5 * h * m3
+    for b in range(lever.shape[0]):
+        linear, speed, reach = 0.0, 0.0, 0.0
+        for i in range(nq):
+            linear += lever[b, i] * q2[i]
+            if lever[b, i] > 0.0:
+                speed += q1[i]
+                reach = max(reach, lever[b, i])
+        out[b] = linear + 2.0 * reach * speed * speed

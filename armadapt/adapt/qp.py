@@ -57,12 +57,13 @@ class StepQP:
     """Builds and solves one SQP step (module docstring)."""
 
     def __init__(self, h_scaled: np.ndarray, scale: np.ndarray, price: float = 1e5, eps: float = 1e-6,
-                 max_iter: int = 200, engine: str = "daqp"):
+                 max_iter: int = 200, engine: str = "daqp", damped: bool = True):
         if engine not in ENGINES:
             raise InputError(f"QP engine must be one of {ENGINES}, got {engine!r}")
         self.h_scaled, self.scale = h_scaled, scale
         self.price, self.eps, self.max_iter = float(price), float(eps), int(max_iter)
         self.engine = engine
+        self.damped = bool(damped)
         self._solvers: dict = {}
         self.calls = 0
         self.failures = 0
@@ -77,22 +78,39 @@ class StepQP:
         cols = np.flatnonzero(active & (trust > 0))
         s = self.scale[cols]
         box = trust[cols] / s
-        soft = Rows.stack(rows, n_all, "soft")
-        hard = Rows.stack(rows, n_all, "hard")
-        a_soft = soft.A[:, cols] * s
-        a_hard = hard.A[:, cols] * s
-        hard_lo, hard_hi = (hard.lo, hard.hi) if exact else _reachable(a_hard, hard.lo, hard.hi, box)
-        n, m_soft = len(cols), len(soft)
+        soft = [r for r in rows if r.kind == "soft" and len(r)]
+        hard = [r for r in rows if r.kind != "soft" and len(r)]
+        n, m_soft = len(cols), sum(len(r) for r in soft)
+        m_hard = sum(len(r) for r in hard)
+        c = np.zeros((m_soft + m_hard, n + 1))
+        lo = np.empty(m_soft + m_hard)
+        hi = np.full(m_soft + m_hard, INF)
+        at = 0
+        for r in soft + hard:
+            c[at:at + len(r), :n] = r.A[:, cols]
+            lo[at:at + len(r)] = r.lo
+            if r.kind != "soft":
+                hi[at:at + len(r)] = r.hi
+            at += len(r)
+        c[:, :n] *= s
+        c[:m_soft, n] = 1.0
+        if not exact and m_hard:
+            lo[m_soft:], hi[m_soft:] = _reachable(c[m_soft:, :n], lo[m_soft:], hi[m_soft:], box)
         h = np.zeros((n + 1, n + 1))
         h[:n, :n] = self.h_scaled[np.ix_(cols, cols)]
         h[n, n] = 2.0  # tau enters the price linearly; a unit curvature keeps H definite (2 tau^2 << price tau)
         g = np.concatenate([s * grad[cols], [self.price]])
-        c = np.zeros((m_soft + len(hard), n + 1))
-        c[:m_soft, :n], c[:m_soft, n], c[m_soft:, :n] = a_soft, 1.0, a_hard
-        lo = np.concatenate([soft.lo, hard_lo])
-        hi = np.concatenate([np.full(m_soft, INF), hard_hi])
-        norms = np.maximum(np.linalg.norm(c, axis=1), 1e-12)
-        c, lo = c / norms[:, None], lo / norms
+        if self.damped and not exact:
+            # Levenberg-Marquardt: H + lam diag(H), lam such that the free step just fits the
+            # box; the box (doubled) then rarely binds, and an active-set QP with few active
+            # bounds is fast
+            diag = np.diag(h)[:n]
+            lam = max(float(np.max(np.abs(g[:n]) / (diag * box))) - 1.0, 0.0)
+            h[np.arange(n), np.arange(n)] += lam * diag
+            box = 2.0 * box
+        norms = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-12)
+        c /= norms[:, None]
+        lo /= norms
         hi = np.where(hi >= INF, INF, hi / norms)
         solve = self._daqp if self.engine == "daqp" else self._proxqp
         x = solve(h, g, c, lo, hi, np.concatenate([-box, [0.0]]), np.concatenate([box, [max(tau_max, 0.0)]]))

@@ -169,6 +169,7 @@ class SpatialDeformer:
         clock = Clock(self.time_budget, self.clock)
         prob = self.problem(phase, weights, prediction, phase_rate, goal)
         given = prob.evaluate(prob.given, jacobian=True)
+        clock.charge("problem")
         clock.charge("evaluate")
         if prob.phase >= 1.0 - 1e-9:  # the motion is over: nothing left to change
             result = self._result(given, "clear" if given.feasible else "infeasible", 0, clock, "given")
