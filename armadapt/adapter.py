@@ -15,43 +15,57 @@ ended, so there are no gaps or jumps), and adapts it to the person:
 - ``"hybrid"``: deforms first; where the deformer finds no safe plan in time, or the
   path ahead is not clear, slows or stops along the current plan; resumes when clear.
 
-``step(t, hand)`` feeds one hand sample to the predictor, replans every
-``replan_period`` and returns the :class:`Command` for time ``t``. New weights are
-solved for the phase the arm will have at the next replan tick and take over exactly
-then (a pipeline one period deep), so a solve never has to finish within the cycle
-that started it: with ``threaded=True`` it runs in a background thread and ``step``
-never waits (``block_on_handover=True`` waits at the hand-over, for deterministic
-replays). The worker only sees immutable snapshots (copied weights, a frozen
-Prediction) and hands back a result under a lock; the deformers are used by the
-worker alone; the compiled kernels touch no Python state.
+Real-time structure. ``step(t, hand)`` does only microseconds of work: it feeds a new
+marker sample to the predictor, advances the phase, evaluates the plan and passes it
+through the jerk-limited output (:class:`~armadapt.output.JerkLimitedOutput`, Ruckig).
+Every ``replan_period`` it hands the replanning off (:mod:`armadapt.replan`): a request
+for the hand-over one period later (the phase the arm will have then, the plan being
+executed, a snapshot of the predictor), whose answer takes over exactly at that
+hand-over (a pipeline one period deep). With ``threaded=True`` the replanner runs in a
+watched worker process (:mod:`armadapt.worker`): step never waits for it and never
+competes with it for the GIL; a worker that fails, dies or answers late is reported in
+the status and the arm comes to rest within its limits (``block_on_handover=True``
+waits at each hand-over, at most ``handover_timeout`` s, for deterministic replays).
+With ``threaded=False`` the replan runs inside the step (simulation and tests).
+
+The phase follows the wanted rate under the joint acceleration and jerk limits the path
+implies (a one-joint Ruckig in phase), so stops, hard stops and resumptions are within
+the limits too; the arm's commands then are too, at any control rate from 100 Hz to
+1 kHz (every command is checked before it leaves; ``Reason.LIMITED`` says it was
+corrected). ``hand=None`` means no new marker sample this cycle (a 1 kHz loop fed by a
+100 Hz motion capture); NaN means the marker is lost.
 
 A slowed-down arm that has stood ``patience`` s for a hand that does not come (the
 person waiting for the robot, as the paper's subjects did) goes on under the
-speed-and-separation monitor until the hand moves again.
-
-In every mode but ``"none"``: a speed-and-separation monitor
-(:class:`~armadapt.adapt.ssm.SpeedSeparationMonitor`) caps the speed as a last resort,
-and a hand that has not been seen for ``lost_timeout`` s makes the arm slow to a stop.
-Commands never leave the joint position or velocity limits.
+speed-and-separation monitor until the hand moves again. In every mode but ``"none"``
+a speed-and-separation monitor (:class:`~armadapt.adapt.ssm.SpeedSeparationMonitor`)
+caps the speed as a last resort, and a hand that has not been seen for
+``lost_timeout`` s makes the arm come to rest.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 import time as _time
 from dataclasses import dataclass
 
 import numpy as np
+import ruckig
 
-from .adapt.spatial import SpatialDeformer
 from .adapt.ssm import SpeedSeparationMonitor
-from .adapt.temporal import TemporalScaler
 from .errors import InputError
+from .output import JerkLimitedOutput
 from .promp import ProMP
+from .replan import Replanner, ReplanRequest, ReplanResult
+from .status import Reason, Status, Word
+from .worker import Failure, InlineWorker, ProcessWorker
 
 MODES = ("none", "spatial", "temporal", "hybrid")
 STOP_FRACTION = 2e-3  # of the nominal rate: below this the arm counts as stopped
+MOVE_FRACTION = 5e-2  # of the nominal rate: above this a stopped arm counts as moving again
+HEADROOM = 0.9  # share of the joint limits the phase may use (the joint filter keeps the rest)
+_SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
+                   "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
 
 
 @dataclass(frozen=True)
@@ -59,16 +73,15 @@ class Command:
     """Joint position (rad), velocity (rad/s) and acceleration (rad/s^2) for time t.
 
     ``phase`` of the running motion ``motion`` (index into the sequence), its phase
-    ``rate`` (1/s), and ``status``: what the adapter is doing ("executing",
-    "deformed", "slowing", "stopped", "resuming", "hard_stop", "dwell", "done"),
-    followed by reasons after a ";" (e.g. "stopped; hand lost").
+    ``rate`` (1/s), and ``status`` (:class:`~armadapt.status.Status`: a ``str`` like
+    ``"stopped; hand lost"`` with ``.word`` and ``.reasons``).
     """
 
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
     phase: float
-    status: str
+    status: Status
     motion: int = 0
     rate: float = 0.0
 
@@ -84,24 +97,14 @@ class Arrival:
     tool_error: float
 
 
-@dataclass(frozen=True)
-class _Request:
-    id: int
-    motion: int
-    phase: float
-    weights: np.ndarray
-    prediction: object
-    rate: float
-    goal: np.ndarray  # where the motion must end (joint positions), if the deformer keeps a goal
-
-
-@dataclass(frozen=True)
-class _Result:
-    request: _Request
-    weights: np.ndarray
-    status: str
-    min_clearance: float
-    seconds: float
+def _number(value, name: str, minimum: float = 0.0, strict: bool = False) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(value) or value < minimum or (strict and value <= minimum):
+        raise InputError(f"{name} must be a finite number {'>' if strict else '>='} {minimum}, got {value}")
+    return value
 
 
 class Adapter:
@@ -112,102 +115,146 @@ class Adapter:
                  n_particles: int = 50, deformer_options: dict | None = None, scaler_options: dict | None = None,
                  ssm: SpeedSeparationMonitor | None = SpeedSeparationMonitor(), threaded: bool = False,
                  block_on_handover: bool = False, lost_timeout: float = 0.3, repeat: bool = True,
-                 patience: float = 2.0, prediction_seed: int = 0):
+                 patience: float = 2.0, prediction_seed: int = 0, late_after: float | None = None,
+                 handover_timeout: float = 1.0):
         if mode not in MODES:
             raise InputError(f"mode must be one of {MODES}, got {mode!r}")
         motions = [promp] if isinstance(promp, ProMP) else list(promp)
         if not motions or not all(isinstance(p, ProMP) for p in motions):
             raise InputError("promp must be a ProMP or a non-empty sequence of ProMPs")
-        dwells = [float(dwell)] * len(motions) if np.ndim(dwell) == 0 else [float(d) for d in dwell]
-        if len(dwells) != len(motions) or any(not (d >= 0 and math.isfinite(d)) for d in dwells):
+        for p in motions:
+            if tuple(p.joint_names) != tuple(robot.joint_names):
+                raise InputError(f"the ProMP's joints {list(p.joint_names)} are not the robot's "
+                                 f"{list(robot.joint_names)}")
+        dwells = [dwell] * len(motions) if np.ndim(dwell) == 0 else list(dwell)
+        if len(dwells) != len(motions):
             raise InputError(f"dwell must be a number >= 0 or one per motion ({len(motions)}), got {dwell!r}")
-        if not (replan_period > 0 and horizon > 0 and forecast_dt > 0):
-            raise InputError("replan_period, horizon and forecast_dt must be positive")
+        self.dwells = [_number(d, "dwell") for d in dwells]
         self.robot, self.predictor, self.mode = robot, predictor, mode
-        self.motions, self.dwells, self.repeat = motions, dwells, bool(repeat)
-        self.margin = float(margin)
-        self.replan_period, self.horizon, self.forecast_dt = float(replan_period), float(horizon), float(forecast_dt)
+        self.motions, self.repeat = motions, bool(repeat)
+        self.margin = _number(margin, "margin")
+        self.replan_period = _number(replan_period, "replan_period", strict=True)
+        self.horizon = _number(horizon, "horizon", strict=True)
+        self.forecast_dt = _number(forecast_dt, "forecast_dt", strict=True)
+        if int(n_particles) != n_particles or n_particles < 1:
+            raise InputError(f"n_particles must be a positive integer, got {n_particles!r}")
         self.n_particles = int(n_particles)
         self.ssm = ssm if mode != "none" else None
-        self.lost_timeout = float(lost_timeout)
-        self.patience = float(patience)
-        self._stopped_since: float | None = None
-        self._going_on = False
+        self.lost_timeout = _number(lost_timeout, "lost_timeout")
+        self.patience = _number(patience, "patience")
+        self.late_after = 3.0 * self.replan_period if late_after is None else _number(late_after, "late_after", 0.0,
+                                                                                        True)
+        self.handover_timeout = _number(handover_timeout, "handover_timeout", strict=True)
         self.threaded, self.block_on_handover = bool(threaded), bool(block_on_handover)
-        # each motion's end is kept clear for the dwell that follows it (a grasp or release)
-        self.deformers = [SpatialDeformer(robot, p, margin=margin, hold=d, **(deformer_options or {}))
-                          for p, d in zip(motions, dwells, strict=True)] if mode in ("spatial", "hybrid") else None
-        self.scalers = [TemporalScaler(robot, p, margin=margin, hold=d, **(scaler_options or {}))
-                        for p, d in zip(motions, dwells, strict=True)] if mode in ("temporal", "hybrid") else None
-        self.prediction_rng = np.random.default_rng(prediction_seed)
+        self.replan_times: list[float] = []
+        self.last_prediction = None
+        self.arrivals: list[Arrival] = []
+        self.completed = 0
+        self._worker = None
+        if mode != "none":
+            args = dict(robot=robot, motions=motions, dwells=self.dwells, mode=mode, margin=self.margin,
+                        deformer_options=dict(deformer_options or {}), scaler_options=dict(scaler_options or {}),
+                        seed=int(prediction_seed))
+            self._worker = ProcessWorker(args) if self.threaded else InlineWorker(lambda: Replanner(**args))
+        inline = self._worker.replanner if isinstance(self._worker, InlineWorker) else None
+        self.deformers = inline.deformers if inline is not None else None  # the inline replanner's (None threaded)
+        self.output = JerkLimitedOutput(robot, motions[0].mean([0.0])[0])
+        self._phase_otg: dict[float, ruckig.Ruckig] = {}
+        self._phase_in, self._phase_out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
+        self._phase_in.control_interface = ruckig.ControlInterface.Velocity
         # state
-        self.motion, self.phase, self.rate = 0, 0.0, 0.0
+        self.motion, self.phase, self.rate, self.rate_dot = 0, 0.0, 0.0, 0.0
         self.weights = motions[0].mu_w.copy()
         self.goal = motions[0].trajectory(self.weights, [1.0])[0]
         self.time = None
         self.dwell_until: float | None = None
         self.done = False
-        self.completed = 0
-        self.arrivals: list[Arrival] = []
         self.last_seen = -math.inf
         self.next_replan = -math.inf
-        self.plan_status = "executing"
-        self.replan_times: list[float] = []
-        self.last_prediction = None
-        self._pending: _Result | None = None
-        self._now: dict | None = None  # see _plan_now
+        self.plan_status = "clear"
+        self.schedule = None
+        self._epoch = 0
+        self._asked: int | None = None
         self._request_id = 0
-        self._worker = _Worker(self) if self.threaded and self.deformers else None
+        self._fault = Reason.NONE
+        self._word_state = Word.EXECUTING
+        self._stopped_since: float | None = None
+        self._going_on = False
+        self._now: dict | None = None
+        self._closed = False
+
+    # ------------------------------------------------------------ lifetime
+    def __enter__(self) -> Adapter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the replanning worker (idempotent; no process or thread outlives it)."""
+        if not self._closed:
+            self._closed = True
+            if self._worker is not None:
+                self._worker.close()
 
     # ------------------------------------------------------------- control
     def start(self, t: float, q=None) -> None:
         """Start the first motion at time ``t``; ``q`` (default its mean start) is where
-        the arm is now."""
+        the arm is now, at rest."""
         self.time = float(t)
         self._begin(0, q)
+        if q is not None:
+            self.output.reset(self.robot.check_q(q, "start q"))
+        else:
+            self.output.reset(self.motions[0].trajectory(self.weights, [0.0])[0])
         self.next_replan = self.time
 
-    def close(self) -> None:
-        """Stop the background thread (threaded mode)."""
-        if self._worker is not None:
-            self._worker.stop()
-            self._worker = None
-
-    def step(self, t: float, hand) -> Command:
-        """One control cycle: observe ``hand`` (3,) at time ``t`` (s), replan when due,
-        advance the motion, return the command. ``hand`` may be NaN (marker lost)."""
-        t = float(t)
-        if not math.isfinite(t):
-            raise InputError(f"time must be finite, got {t}")
-        if self.time is not None and t <= self.time:
-            raise InputError(f"time {t} s is not after the previous step's {self.time} s")
-        hand = np.asarray(hand, dtype=float)
-        if hand.shape != (3,):
-            raise InputError(f"hand must have shape (3,), got {hand.shape}")
-        self.predictor.observe(t, hand)
-        if np.all(np.isfinite(hand)):
-            self.last_seen = t
+    def step(self, t: float, hand=None, *, elbow=None, shoulder=None) -> Command:
+        """One control cycle at time ``t`` (s): ``hand`` (3,) is a new wrist marker sample
+        (NaN: lost; None: no new sample this cycle); returns the command for time ``t``."""
+        t = self._check_time(t)
+        if hand is not None:
+            hand = np.asarray(hand, dtype=float)
+            if hand.shape != (3,):
+                raise InputError(f"hand must have shape (3,) or be None, got {hand.shape}")
+            self.predictor.observe(t, hand)
+            if np.all(np.isfinite(hand)):
+                self.last_seen = t
         if self.time is None:
             self.start(t)
         dt = t - self.time
         self.time = t
         if self.done:
-            return self._command(0.0, 0.0, "done")
+            return self._emit(dt, Word.DONE, Reason.NONE)
         if self.dwell_until is not None:
             if t < self.dwell_until:
-                return self._command(0.0, 0.0, "dwell")
+                return self._emit(dt, Word.DWELL, Reason.NONE)
             self._next_motion()
-        reasons = []
-        if t >= self.next_replan:
-            self._replan(reasons)
+            if self.done:
+                return self._emit(dt, Word.DONE, Reason.NONE)
+        ask = t >= self.next_replan
+        if ask:
+            self._take_over()
             self.next_replan = max(self.next_replan + self.replan_period, t)
-        rate_before = self.rate
-        desired, status = self._desired_rate(reasons)
-        self._advance(desired, dt, smooth="hand lost" in reasons)
-        rate_dot = (self.rate - rate_before) / dt if dt > 0 else 0.0
+        desired, word, reasons = self._desired_rate()
+        if ask:
+            self._ask(desired)  # the arm heads for this rate: the hand-over state follows from it
+        self._advance(desired, dt)
         if self.phase >= 1.0:
-            return self._finish_motion(t)
-        return self._command(self.rate, rate_dot, self._status(status, reasons))
+            self._finish_motion(t)
+            return self._emit(dt, Word.DWELL, reasons)
+        return self._emit(dt, word, reasons)
+
+    def _check_time(self, t) -> float:
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            raise InputError(f"time must be a number, got {t!r}") from None
+        if not math.isfinite(t):
+            raise InputError(f"time must be finite, got {t}")
+        if self.time is not None and t <= self.time:
+            raise InputError(f"time {t} s is not after the previous step's {self.time} s")
+        return t
 
     # ------------------------------------------------------------- motions
     def _begin(self, index: int, q=None) -> None:
@@ -215,11 +262,11 @@ class Adapter:
         self.motion, self.phase = index, 0.0
         self.weights = promp.mu_w.copy() if q is None else promp.pass_through(0.0, q, np.zeros(promp.n_joints))
         self.goal = promp.trajectory(self.weights, [1.0])[0]  # the taught end, from where this motion starts
-        self.rate = self._nominal()  # demonstrations start at rest: q'(0) = 0, no velocity jump
-        self._pending = None
-        if self.scalers is not None:
-            self.scalers[index].reset(0.0, self.rate, self.time)
-        self.plan_status = "executing"
+        self.rate, self.rate_dot = 0.0, 0.0  # demonstrations start at rest; the phase speeds up within the limits
+        self.schedule = None
+        self._epoch += 1
+        self._asked = None
+        self.plan_status = "clear"
         self._stopped_since, self._going_on = None, False
 
     def _next_motion(self) -> None:
@@ -233,97 +280,114 @@ class Adapter:
         q_end = self.motions[self.motion].trajectory(self.weights, [1.0])[0]
         self._begin(nxt, q_end)
 
-    def _finish_motion(self, t: float) -> Command:
+    def _finish_motion(self, t: float) -> None:
         self.phase, self.completed = 1.0, self.completed + 1
+        self.rate = self.rate_dot = 0.0
         end = self.motions[self.motion].trajectory(self.weights, [1.0])[0]
         tool = float(np.linalg.norm(self.robot.tool_position(end) - self.robot.tool_position(self.goal)))
         self.arrivals.append(Arrival(self.motion, t, float(np.abs(end - self.goal).max()), tool))
-        cmd = self._command(0.0, 0.0, "dwell")
         self.dwell_until = t + self.dwells[self.motion]
-        if self.dwells[self.motion] <= 0.0:
-            self._next_motion()
-        return cmd
 
     def _nominal(self) -> float:
         return 1.0 / self.motions[self.motion].duration
 
     # ------------------------------------------------------------- replan
-    def _replan(self, reasons: list) -> None:
-        if self.mode == "none" or not self.predictor.filter.initialized:
+    def _take_over(self) -> None:
+        """Take over what was planned for now and watch the worker."""
+        if self._worker is None or not self.predictor.filter.initialized:
             return  # nothing to adapt to yet (a hand never seen also stops the arm: hand lost)
-        start = _time.perf_counter()
-        pred = self.predictor.predict(self.horizon, self.forecast_dt, self.n_particles, self.prediction_rng)
-        self.last_prediction = pred
-        if self.deformers is not None:
-            self._handover()
-            handover_phase = min(self.phase + self.rate * self.replan_period, 1.0)
-            self._request_id += 1
-            request = _Request(self._request_id, self.motion, handover_phase, self.weights.copy(), pred,
-                               self._nominal(), self.goal)
-            if self._worker is not None:
-                self._worker.submit(request)
-            else:
-                self._pending = self._solve(request)
-        if self.scalers is not None:
-            scaler = self.scalers[self.motion]
-            scaler.sync(self.phase, self.rate, self.time)
-            scaler.update(self.phase, self.weights, pred)
-        if self._worker is None:
-            self.replan_times.append(_time.perf_counter() - start)
+        if self._asked is not None:
+            result = self._worker.take(self._asked, self.block_on_handover, self.handover_timeout)
+            if isinstance(result, Failure):
+                self._fault = Reason.WORKER_FAILED
+            elif result is not None:
+                self._handover(result)
+                self._fault = Reason.NONE
+        health = self._worker.health(_time.perf_counter(), self.late_after)
+        if not health.alive or (health.failed and self._fault is Reason.NONE):
+            self._fault = Reason.WORKER_FAILED
+        elif health.late and self._fault is Reason.NONE:
+            self._fault = Reason.WORKER_LATE
 
-    def _solve(self, request: _Request) -> _Result:
-        start = _time.perf_counter()
-        d = self.deformers[request.motion].solve(request.phase, request.weights, request.prediction, request.rate,
-                                                 goal=request.goal)
-        return _Result(request, np.array(d.weights), d.status, d.min_clearance, _time.perf_counter() - start)
-
-    def _handover(self) -> None:
-        """Take over the weights solved for this tick's phase (if any, and if they still fit)."""
-        result = self._pending
-        if self._worker is not None:
-            result = self._worker.take(self._request_id, self.block_on_handover)
-        self._pending = None
-        if result is None or result.request.motion != self.motion:
+    def _ask(self, desired: float) -> None:
+        """Ask for the plan of the next hand-over, one period from now, for the arm as it
+        will be then: its rate heading for ``desired`` within the phase's limits."""
+        if self._worker is None or not self.predictor.filter.initialized:
             return
-        self.weights = result.weights
-        self.plan_status = {"clear": "executing", "deformed": "deformed"}.get(result.status, result.status)
+        self._request_id += 1
+        period = self.replan_period
+        a_z, _ = self._phase_limits()
+        rate = float(np.clip(desired, self.rate - a_z * period, self.rate + a_z * period))
+        request = ReplanRequest(
+            self._request_id, self._epoch, self.motion, min(self.phase + 0.5 * (self.rate + rate) * period, 1.0),
+            rate, self.time + period, self._nominal(), self.weights.copy(), self.goal,
+            self.predictor.forecast_state(), self.horizon, self.forecast_dt, self.n_particles)
+        self._worker.submit(request, _time.perf_counter())
+        self._asked = request.id
+
+    def _handover(self, result: ReplanResult) -> None:
+        """Take over the plan and the rate schedule solved for this tick (same motion only)."""
+        self.last_prediction = result.prediction
+        self.replan_times.append(result.seconds)
+        if result.motion != self.motion:
+            return
+        if result.weights is not None and np.all(np.isfinite(result.weights)):
+            self.weights = result.weights
+            self.plan_status = result.status
+        elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
+            self.plan_status = "infeasible"
+        if result.schedule is not None:
+            self.schedule = result.schedule
 
     # --------------------------------------------------------------- rate
-    def _desired_rate(self, reasons: list) -> tuple[float, str]:
-        """Phase rate wanted now and the main status word."""
+    def _desired_rate(self) -> tuple[float, Word, Reason]:
+        """Phase rate wanted now, the main word and the reasons."""
         nominal = self._nominal()
-        status = "executing"
-        if self.scalers is not None:
-            scaler = self.scalers[self.motion]
-            desired = scaler.rate_at(self.phase, self.time)
-            status = scaler.status if scaler.status not in ("cruise", "escaping") else "executing"
-            if scaler.status == "escaping":
-                reasons.append("making room")
-            if self._waited_enough(status):
-                desired, status = nominal, "executing"
-                reasons.append("waited, going on")
-        else:
-            desired = nominal
-        if self.deformers is not None:
-            if self.plan_status == "deformed" and status == "executing":
-                status = "deformed"
-            elif self.plan_status in ("budget", "infeasible"):
-                reasons.append(f"no safe deformation ({self.plan_status})")
+        word, reasons, desired = Word.EXECUTING, Reason.NONE, nominal
+        if self.schedule is not None:
+            desired = self.schedule.rate_at(self.phase, self.time)
+            word = _SCHEDULE_WORDS.get(self.schedule.status, Word.EXECUTING)
+            if word is Word.STOPPED:
+                desired = 0.0
+            if self.schedule.z_stop is not None and word in (Word.SLOWING, Word.STOPPED, Word.HARD_STOP):
+                # slowing never speeds the arm up (the plan assumed it faster than it is), and
+                # the phase comes to rest by the stop phase, whatever else caps it
+                desired = min(desired, self.rate, self._stop_cap(self.schedule.z_stop))
+            if self.schedule.status == "escaping":
+                reasons |= Reason.MAKING_ROOM
+            if self._waited_enough(word):
+                desired, word = nominal, Word.EXECUTING
+                reasons |= Reason.WAITED
+        if self.plan_status == "deformed" and word is Word.EXECUTING:
+            word = Word.DEFORMED
+        elif self.plan_status in ("budget", "infeasible"):
+            reasons |= Reason.NO_SAFE_DEFORMATION
         if self.mode != "none":
             if self.time - self.last_seen > self.lost_timeout:
-                reasons.append("hand lost")
+                reasons |= Reason.HAND_LOST
                 desired = 0.0
             elif self.ssm is not None:
                 cap = self._ssm_cap()
                 if cap < desired:
                     desired = cap
-                    reasons.append("speed and separation")
+                    reasons |= Reason.SPEED_SEPARATION
+            if self._fault is not Reason.NONE:
+                reasons |= self._fault
+                desired = 0.0
         desired = min(desired, self._velocity_cap())
-        if desired < STOP_FRACTION * nominal:  # a profile that only tends to rest is at rest
+        # a profile that only tends to rest is at rest; an arm at rest does not creep
+        if desired < (MOVE_FRACTION if self._word_state is Word.STOPPED else STOP_FRACTION) * nominal:
             desired = 0.0
-        return desired, status
+        return desired, word, reasons
 
-    def _waited_enough(self, status: str) -> bool:
+    def _stop_cap(self, z_stop: float) -> float:
+        """The largest phase rate from which the phase still comes to rest by ``z_stop``
+        under its acceleration and jerk limits: ``v^2 / (2 a) + v a / (2 j) <= d``."""
+        room = max(z_stop - self.phase, 0.0)
+        a, j = self._phase_limits()
+        return 0.5 * (-a * a / j + math.sqrt(a**4 / j**2 + 8.0 * a * room))
+
+    def _waited_enough(self, word: Word) -> bool:
         """Break a standoff: after ``patience`` s at rest for a hand that does not come
         (slow, and more than two margins away) the arm goes on, under the
         speed-and-separation monitor, until the hand moves again or the motion ends."""
@@ -332,7 +396,7 @@ class Adapter:
             if filt.speed > 0.3:
                 self._going_on = False
             return self._going_on
-        if self.rate > 0.0 or status not in ("stopped", "slowing", "hard_stop"):
+        if self.rate > STOP_FRACTION * self._nominal() or word not in (Word.STOPPED, Word.SLOWING, Word.HARD_STOP):
             self._stopped_since = None
             return False
         if self._stopped_since is None:
@@ -347,20 +411,22 @@ class Adapter:
         filt = self.predictor.filter
         if not filt.initialized:
             return math.inf
-        speed = self._point_speed_per_phase()
+        speed = float(np.max(self.robot.displacement_bound @ self._plan_now()["dq"]))
         return self.ssm.rate_cap(self._separation_now(), filt.speed, speed)
 
     def _plan_now(self) -> dict:
-        """The plan at the current phase: ``q`` and ``|dq/dz|``, and (on first use) the
-        capsule separation to the filtered hand. Computed once per (time, motion, phase,
-        weights): the caps and the stand-off check of a cycle all read it."""
+        """The plan at the current phase: ``q``, ``|dq/dz|`` and ``|d2q/dz2|``, and (on first
+        use) the capsule separation to the filtered hand; computed once per cycle."""
         now = self._now
         if (now is None or now["time"] != self.time or now["motion"] != self.motion or now["phase"] != self.phase
                 or now["weights"] is not self.weights):
             promp = self.motions[self.motion]
-            now = self._now = {"time": self.time, "motion": self.motion, "phase": self.phase, "weights": self.weights,
-                               "q": promp.trajectory(self.weights, [self.phase])[0],
-                               "dq": np.abs(promp.trajectory(self.weights, [self.phase], 1)[0])}
+            phi, dphi, ddphi = promp.basis.with_derivatives([self.phase])
+            wm = promp.weight_matrix(self.weights)
+            now = self._now = {"time": self.time, "motion": self.motion, "phase": self.phase,
+                               "weights": self.weights, "q": wm @ phi[0], "dq_signed": wm @ dphi[0],
+                               "ddq_signed": wm @ ddphi[0]}
+            now["dq"], now["ddq"] = np.abs(now["dq_signed"]), np.abs(now["ddq_signed"])
         return now
 
     def _separation_now(self) -> float:
@@ -370,99 +436,74 @@ class Adapter:
             now["separation"] = self.robot.capsule_clearance.nearest(now["q"][None], hand[None], 0.0, 1, False).min
         return now["separation"]
 
-    def _point_speed_per_phase(self) -> float:
-        return float(np.max(self.robot.displacement_bound @ self._plan_now()["dq"]))
-
     def _velocity_cap(self) -> float:
-        return float(np.min(self.robot.velocity_limit / np.maximum(self._plan_now()["dq"], 1e-12)))
+        return float(np.min(HEADROOM * self.robot.velocity_limit / np.maximum(self._plan_now()["dq"], 1e-12)))
 
-    def _phase_accel(self) -> float:
-        """Phase acceleration (1/s^2) the joint acceleration limits allow here."""
-        return float(np.min(self.robot.acceleration_limit / np.maximum(self._plan_now()["dq"], 1e-12)))
+    def _phase_limits(self) -> tuple[float, float]:
+        """Phase acceleration (1/s^2) and jerk (1/s^3) the joint limits allow here:
+        ``q_i'' r^2 + q_i' r'`` within ``a_max_i`` and ``q_i' r''`` within ``j_max_i`` (the
+        rest of the joint jerk is the output filter's)."""
+        now = self._plan_now()
+        dq = np.maximum(now["dq"], 1e-9)
+        rob = self.robot
+        spare = np.maximum(HEADROOM * rob.acceleration_limit - now["ddq"] * self.rate**2,
+                           0.05 * rob.acceleration_limit)
+        return float(np.min(spare / dq)), float(np.min(HEADROOM * rob.jerk_limit / dq))
 
-    def _advance(self, desired: float, dt: float, smooth: bool = False) -> None:
-        """Move the phase over ``dt`` toward ``desired``: speeding up within the joint
-        acceleration limits; slowing down as fast as asked (a stop for the hand is a
-        stop), or within the limits too when ``smooth`` (a lost hand: slow to a stop)."""
+    def _advance(self, desired: float, dt: float) -> None:
+        """Move the phase over ``dt`` toward the rate ``desired``, with the phase's
+        acceleration and jerk inside what the joint limits allow (a one-joint Ruckig in
+        velocity control): speeding up, slowing down and stopping alike."""
         if dt <= 0:
             return
-        a_z = self._phase_accel()
-        new = min(desired, self.rate + a_z * dt)
-        if smooth:
-            new = max(new, self.rate - a_z * dt)
-        new = max(new, 0.0)
-        self.phase = min(self.phase + 0.5 * (self.rate + new) * dt, 1.0)
-        self.rate = new
+        a_z, j_z = self._phase_limits()
+        inp, out = self._phase_in, self._phase_out
+        inp.current_position, inp.current_velocity = [self.phase], [self.rate]
+        inp.current_acceleration = [float(np.clip(self.rate_dot, -a_z, a_z))]
+        inp.target_velocity, inp.target_acceleration = [desired], [0.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1e6], [a_z], [j_z]
+        key = round(dt, 9)
+        otg = self._phase_otg.get(key)
+        if otg is None:
+            if len(self._phase_otg) > 16:
+                self._phase_otg.clear()
+            otg = self._phase_otg[key] = ruckig.Ruckig(1, key)
+        if otg.update(inp, out) in (ruckig.Result.Working, ruckig.Result.Finished):
+            phase, rate, rate_dot = out.new_position[0], out.new_velocity[0], out.new_acceleration[0]
+        else:  # refused: hold the rate
+            phase, rate, rate_dot = self.phase + self.rate * dt, self.rate, 0.0
+        if rate < 0.0:  # never backwards along the path
+            rate, rate_dot = 0.0, max(rate_dot, 0.0)
+        self.phase, self.rate, self.rate_dot = min(max(phase, self.phase), 1.0), rate, rate_dot
 
     # ------------------------------------------------------------ commands
-    def _status(self, status: str, reasons: list) -> str:
-        if self.rate == 0.0 and status in ("executing", "deformed", "slowing", "resuming"):
-            status = "stopped"
-        elif reasons and status in ("executing", "deformed"):
-            status = "slowing"
-        return status + ("; " + ", ".join(reasons) if reasons else "")
+    def _word(self, word: Word) -> Word:
+        """The word, with hysteresis on stopping: at rest below ``STOP_FRACTION`` of the
+        nominal rate, moving again only above ``MOVE_FRACTION``."""
+        nominal = self._nominal()
+        moving_words = (Word.EXECUTING, Word.DEFORMED, Word.SLOWING, Word.RESUMING)
+        if word in moving_words:
+            stopped = self._word_state is Word.STOPPED
+            if self.rate < STOP_FRACTION * nominal or (stopped and self.rate < MOVE_FRACTION * nominal):
+                word = Word.STOPPED
+            elif self.rate < 0.98 * nominal and word in (Word.EXECUTING, Word.DEFORMED) and self.rate_dot <= 0:
+                word = Word.SLOWING
+        self._word_state = word
+        return word
 
-    def _command(self, rate: float, rate_dot: float, status: str) -> Command:
-        promp = self.motions[self.motion]
-        z = [self.phase]
-        q = promp.trajectory(self.weights, z)[0]
-        dq = promp.trajectory(self.weights, z, 1)[0]
-        ddq = promp.trajectory(self.weights, z, 2)[0]
-        qd = dq * rate
-        qdd = ddq * rate * rate + dq * rate_dot
-        rob = self.robot
-        q = np.clip(q, rob.lower, rob.upper)
-        qd = np.clip(qd, -rob.velocity_limit, rob.velocity_limit)
-        return Command(q, qd, qdd, float(self.phase), status, self.motion, float(rate))
-
-
-class _Worker:
-    """One background thread solving deformation requests, latest request wins."""
-
-    def __init__(self, adapter: Adapter):
-        self.adapter = adapter
-        self.cond = threading.Condition()
-        self.request: _Request | None = None
-        self.result: _Result | None = None
-        self.running = True
-        self.thread = threading.Thread(target=self._loop, name="armadapt-replan", daemon=True)
-        self.thread.start()
-
-    def submit(self, request: _Request) -> None:
-        with self.cond:
-            self.request = request
-            self.cond.notify_all()
-
-    def take(self, request_id: int, block: bool) -> _Result | None:
-        """The result of request ``request_id`` (the one made at the previous tick)."""
-        if request_id < 1:
-            return None  # nothing was asked yet
-        with self.cond:
-            if block:
-                while self.running and (self.result is None or self.result.request.id < request_id):
-                    self.cond.wait()
-            result = self.result
-            if result is None or result.request.id != request_id:
-                return None
-            self.result = None
-            return result
-
-    def _loop(self) -> None:
-        while True:
-            with self.cond:
-                while self.running and self.request is None:
-                    self.cond.wait()
-                if not self.running:
-                    return
-                request, self.request = self.request, None
-            result = self.adapter._solve(request)
-            with self.cond:
-                self.result = result
-                self.adapter.replan_times.append(result.seconds)
-                self.cond.notify_all()
-
-    def stop(self) -> None:
-        with self.cond:
-            self.running = False
-            self.cond.notify_all()
-        self.thread.join(timeout=5.0)
+    def _emit(self, dt: float, word: Word, reasons: Reason) -> Command:
+        if word in (Word.DWELL, Word.DONE):
+            promp = self.motions[self.motion]
+            q_end = promp.trajectory(self.weights, [1.0])[0]
+            out = self.output.track(dt, q_end, np.zeros(self.robot.nq), np.zeros(self.robot.nq)) if dt > 0 \
+                else self.output.hold()
+        else:
+            now = self._plan_now()
+            qd = now["dq_signed"] * self.rate
+            qdd = now["ddq_signed"] * self.rate**2 + now["dq_signed"] * self.rate_dot
+            out = self.output.track(dt, now["q"], qd, qdd) if dt > 0 else self.output.hold()
+            word = self._word(word)
+        if out.corrected:
+            reasons |= Reason.LIMITED
+        return Command(out.q, out.qd, out.qdd, float(self.phase), Status(word, reasons), self.motion,
+                       float(self.rate))

@@ -36,6 +36,9 @@ from .kinematics import JointChain
 
 COLLISION_MODELS = ("capsules", "mesh")
 DEFAULT_ACCELERATION = 10.0  # rad/s^2 when neither URDF nor TOML says (URDF has no field)
+# rad/s^3 when neither says: the acceleration limit reached in 50 ms (URDF has no field;
+# a conservative value: the Panda's datasheet allows 2 ms)
+DEFAULT_JERK_RAMP = 0.05  # s
 
 
 # ------------------------------------------------------------------ packages
@@ -187,7 +190,8 @@ class Robot:
     """An arm: Pinocchio model of the controlled joints, limits and collision bodies.
 
     Attributes: ``joint_names``, ``nq``, ``lower``/``upper`` (rad or m),
-    ``velocity_limit`` (rad/s), ``acceleration_limit`` (rad/s^2), ``home``,
+    ``velocity_limit`` (rad/s), ``acceleration_limit`` (rad/s^2), ``jerk_limit``
+    (rad/s^3), ``home``,
     ``body_names`` (links with collision geometry), ``model`` (reduced Pinocchio
     model), ``collision`` ("capsules" or "mesh").
     """
@@ -210,7 +214,8 @@ class Robot:
         self.upper = np.array(limits["upper"], dtype=float)
         self.velocity_limit = np.array(limits["velocity"], dtype=float)
         self.acceleration_limit = np.array(limits["acceleration"], dtype=float)
-        for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit):
+        self.jerk_limit = np.array(limits["jerk"], dtype=float)
+        for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit, self.jerk_limit):
             arr.setflags(write=False)
         self.home = np.array(home, dtype=float)
         self.tool_frame = tool_frame
@@ -265,7 +270,7 @@ class Robot:
         ``capsules``: a URDF with primitive collision shapes to take capsules from
         (default: fit capsules around the collision meshes). ``limits``: overrides,
         each a list in joint order or a {joint: value} table, keys ``lower``,
-        ``upper``, ``velocity``, ``acceleration``.
+        ``upper``, ``velocity``, ``acceleration``, ``jerk``.
         """
         if collision not in COLLISION_MODELS:
             raise RobotError(f"collision must be one of {COLLISION_MODELS}, got {collision!r}")
@@ -307,12 +312,23 @@ class Robot:
         frame = tool_frame if tool_frame is not None else model.frames[model.nframes - 1].name
         if not model.existFrame(frame):
             raise RobotError(f"{urdf_path}: tool frame {frame!r} is not a frame of the model")
-        return cls(
+        robot = cls(
             name=name or urdf_path.stem, model=model, full_model=full, locked=locked_ids, q_reference=q_ref,
             mesh_geometry=mesh_geom, capsules=caps, body_names=body_names, mesh_bodies=mesh_bodies, limits=lim,
             home=home_q, tool_frame=frame, disabled_pairs=disabled, collision=collision, urdf_xml=xml,
             package_dirs=dirs, enclosure=enclosure,
         )
+        robot._recipe = dict(urdf=str(urdf_path), srdf=None if srdf is None else str(srdf),
+                             package_dirs=tuple(str(d) for d in package_dirs), joints=joints,
+                             lock=dict(lock or {}), capsules=None if capsules is None else str(capsules),
+                             tool_frame=tool_frame, home=None if home is None else tuple(home),
+                             limits={k: (dict(v) if isinstance(v, Mapping) else np.asarray(v).tolist())
+                                     for k, v in (limits or {}).items()}, name=name)
+        return robot
+
+    def __reduce__(self):
+        """Pickled as the recipe it was built from (a worker process rebuilds it)."""
+        return _rebuild, (self._recipe, self.collision)
 
     def with_collision(self, collision: str) -> Robot:
         """The same robot with the other collision model selected (shares the models)."""
@@ -480,6 +496,13 @@ class Robot:
         return f"Robot({self.name!r}, nq={self.nq}, bodies={len(self.body_names)}, collision={self.collision!r})"
 
 
+def _rebuild(recipe: dict, collision: str) -> Robot:
+    """A robot from :attr:`Robot._recipe` (see :meth:`Robot.__reduce__`)."""
+    recipe = dict(recipe)
+    return Robot.from_urdf(recipe.pop("urdf"), recipe.pop("srdf"), recipe.pop("package_dirs"),
+                           recipe.pop("joints"), recipe.pop("lock"), collision, **recipe)
+
+
 def _capsule_shape(a, b, radius):
     """A coal.Capsule and its world transform for the segment [a, b]."""
     axis = b - a
@@ -549,10 +572,11 @@ def _limits(model, overrides, where) -> dict:
         "upper": np.array(model.upperPositionLimit, dtype=float),
         "velocity": np.array(model.velocityLimit, dtype=float),
         "acceleration": np.full(model.nq, DEFAULT_ACCELERATION),
+        "jerk": np.full(model.nq, np.nan),  # from the acceleration limits below, unless given
     }
     unknown = sorted(set(overrides) - set(lim))
     if unknown:
-        raise RobotError(f"{where}: unknown limit {unknown[0]!r} (known: lower, upper, velocity, acceleration)")
+        raise RobotError(f"{where}: unknown limit {unknown[0]!r} (known: lower, upper, velocity, acceleration, jerk)")
     for key, value in overrides.items():
         for joint, v in _per_joint(value, names, key, where).items():
             lim[key][names.index(joint)] = float(v)
@@ -560,7 +584,9 @@ def _limits(model, overrides, where) -> dict:
         if not (np.isfinite(lim["lower"][i]) and np.isfinite(lim["upper"][i]) and lim["lower"][i] < lim["upper"][i]):
             raise RobotError(f"{where}: joint {name!r} has no finite position limits "
                              f"[{lim['lower'][i]}, {lim['upper'][i]}]")
-        for key in ("velocity", "acceleration"):
+        if not np.isfinite(lim["jerk"][i]):
+            lim["jerk"][i] = lim["acceleration"][i] / DEFAULT_JERK_RAMP
+        for key in ("velocity", "acceleration", "jerk"):
             if not (np.isfinite(lim[key][i]) and lim[key][i] > 0):
                 raise RobotError(f"{where}: joint {name!r} needs a positive {key} limit, got {lim[key][i]}")
     return lim

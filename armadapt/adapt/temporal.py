@@ -55,6 +55,16 @@ from .path import PathCheck
 CHECKS = ("time-indexed", "conservative")
 
 
+def braking_phase(robot, dq, rate: float) -> float:
+    """Phase the arm travels coming to rest from phase rate ``rate`` (1/s) along a path
+    with phase derivative ``dq`` (|q'|, rad per unit phase) as fast as the joint
+    acceleration and jerk limits allow (see :meth:`TemporalScaler._braking_distance`)."""
+    dq = np.maximum(np.abs(dq), 1e-9)
+    v = dq * rate
+    a, j = robot.acceleration_limit, robot.jerk_limit
+    return max(float(np.max((v * v / (2.0 * a) + v * a / (2.0 * j)) / dq)), 1e-6)
+
+
 def logistic_sigma(z_bar, z_bar_c: float, m: float, eps_start: float, start: float = 1.0, end: float = 0.0):
     """Equation (5): the generalised logistic over the scaled phase ``z_bar``."""
     return start + (end - start) / (1.0 + (1.0 / eps_start) * np.exp(m * (z_bar_c - np.asarray(z_bar))))
@@ -142,6 +152,56 @@ class TemporalPlan:
     conflict_phase: float | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class RateSchedule:
+    """The phase rate a :class:`TemporalScaler` hands out, frozen at one update: what a
+    control loop evaluates every cycle while the next update is being planned elsewhere.
+
+    ``profile``: a :class:`Deceleration` (indexed by phase), an :class:`Acceleration`
+    (by time; ``table`` maps phases to its rates for callers that only know the phase),
+    or None (a constant ``rate``). ``status`` and ``z_stop`` as in :class:`TemporalPlan`.
+    """
+
+    profile: Deceleration | Acceleration | None
+    table: tuple | None
+    rate: float
+    max_rate: float
+    status: str
+    z_stop: float | None
+
+    def phase_rate(self, phase: float) -> float:
+        """Phase velocity (1/s, >= 0) at ``phase``."""
+        profile = self.profile
+        if phase >= 1.0:
+            return 0.0
+        if profile is None:
+            return self.rate
+        if type(profile) is Deceleration:
+            if phase >= profile.z_stop:
+                return 0.0
+            if phase <= profile.z0:  # not there yet (the plan was made for a little later)
+                return profile.r0
+            # u / (1 + u) with u = exp(x) / eps_start, without overflow
+            x = profile.m * (profile.z_bar_c - 100.0 * phase)
+            share = 1.0 / (1.0 + profile.eps_start * math.exp(-x)) if x > -700.0 else 0.0
+            return max(profile.r0 * (share - profile.eps_stop) / profile._norm, 0.0)
+        zs, rs = self.table
+        k = bisect.bisect_right(zs, phase)
+        if k <= 0:
+            return rs[0]
+        if k >= len(zs):
+            return self.max_rate
+        a = (phase - zs[k - 1]) / max(zs[k] - zs[k - 1], 1e-15)
+        return rs[k - 1] + a * (rs[k] - rs[k - 1])
+
+    def rate_at(self, phase: float, time: float) -> float:
+        """Phase velocity (1/s) at ``phase`` and ``time``: a slow-down is indexed by phase,
+        a return to speed by time (it starts from rest)."""
+        if type(self.profile) is Acceleration and phase < 1.0:
+            return float(min(self.profile.rate(time), self.max_rate))
+        return self.phase_rate(phase)
+
+
 class TemporalScaler:
     """Slows the ProMP along its unchanged path to keep every link ``margin`` (m) clear.
 
@@ -149,12 +209,19 @@ class TemporalScaler:
     ``max_rate``: nominal phase rate (default ``1 / promp.duration``).
     ``check``: "time-indexed" or "conservative" (module docstring).
     ``safety_distance``: m of arm motion kept between the stop and the first unsafe window.
+    Hysteresis: once slowing or stopped, the arm resumes only after the whole path has
+    been clear by ``margin + resume_band`` (m) for ``resume_after`` (s), so that a hand
+    parked at the margin gives one stop and one resume, not a stutter.
+
+    Used alone, :meth:`update` at each replan and :meth:`phase_rate` at each cycle (the
+    caller integrating the phase) are safe: the scaler assumes the arm moves at the rate
+    it last handed out; :meth:`sync` tells it otherwise.
     """
 
     def __init__(self, robot, promp, margin: float = 0.10, gamma_opt: float = 15.0, eps_start: float = 0.1,
                  eps_stop: float = 0.1, check: str = "time-indexed", safety_distance: float = 0.03,
                  n_checks: int = 30, max_rate: float | None = None, stop_threshold: float = 2e-3,
-                 hold: float = 0.0):
+                 hold: float = 0.0, resume_band: float = 0.03, resume_after: float = 0.3):
         if check not in CHECKS:
             raise InputError(f"check must be one of {CHECKS}, got {check!r}")
         if not (0 < eps_start < 1 and 0 < eps_stop < 1):
@@ -173,6 +240,7 @@ class TemporalScaler:
             raise InputError(f"max_rate must be positive, got {max_rate}")
         self.stop_threshold = float(stop_threshold)
         self.hold = float(hold)  # s the arm rests at the end of the motion (kept clear too)
+        self.resume_band, self.resume_after = float(resume_band), float(resume_after)
         self.reset()
 
     # ------------------------------------------------------------- state
@@ -184,6 +252,7 @@ class TemporalScaler:
         self.status = "cruise" if self.rate >= self.max_rate else ("stopped" if self.rate == 0 else "resuming")
         self._profile: Deceleration | Acceleration | None = None
         self._table: tuple[list[float], list[float]] | None = None
+        self._clear_since: float | None = None  # when the path was first seen clear by the band
         self.last_plan = TemporalPlan(self.status, None, None, 0.0)
 
     def sync(self, phase: float, rate: float, time: float) -> None:
@@ -201,9 +270,20 @@ class TemporalScaler:
         self.phase = max(self.phase, float(phase))  # the phase never goes backwards
         self.time = max(self.time, prediction.t0)  # the scaler's clock: when the arm is at phase
         weights = np.asarray(weights, dtype=float)
-        conflict, _ = self._check_path(self.phase, weights, prediction)
-        if conflict is not None and self._hand_coming(weights, prediction):
+        conflict, slack = self._check_path(self.phase, weights, prediction)
+        if conflict is None and self.status in ("slowing", "stopped", "hard_stop"):
+            # hysteresis: stay on the stop until the path is clear by the band, for a while
+            self._clear_since = self._clear_since if slack >= self.resume_band else None
+            if slack >= self.resume_band and self._clear_since is None:
+                self._clear_since = self.time
+            if self._clear_since is None or self.time - self._clear_since < self.resume_after:
+                conflict = self.last_plan.z_stop if self.last_plan.z_stop is not None else self.phase
+        else:
+            self._clear_since = None
+        moving = self.rate > 0.5 * self.max_rate
+        if conflict is not None and moving and self._hand_coming(weights, prediction):
             # the hand is coming to where the arm is: stopping here is worse than going on
+            # (a decision for an arm still under way; one at rest stays put)
             plan = self._plan_resume(weights)
             plan = TemporalPlan("escaping", None, None, plan.accel_ratio, conflict)
         elif conflict is None:
@@ -214,7 +294,9 @@ class TemporalScaler:
             if held is not None and self.status in ("slowing", "stopped", "hard_stop"):
                 # while the conflict lasts the stop only moves closer: a finer check near
                 # the arm must not eat up the safety distance
-                z_stop = min(z_stop, max(held, self.phase))
+                z_stop = min(z_stop, held)
+            # but no closer than the arm can stop (its braking distance at the limits)
+            z_stop = max(z_stop, self.phase + (self._braking_distance(weights) if self.rate > 0.0 else 0.0))
             plan = self._plan_stop(weights, z_stop)
             plan = TemporalPlan(plan.status, plan.z_stop, plan.gamma, plan.accel_ratio, conflict)
         self.last_plan = plan
@@ -228,13 +310,16 @@ class TemporalScaler:
     def _hand_coming(self, weights, prediction: Prediction, approach: float = 0.05) -> bool:
         """Whether the forecast brings the hand into the margin of the arm held where it
         is, coming at least ``approach`` m closer than it is now (a hand already there
-        and staying is a reason to stop, one on its way to this very spot is not)."""
+        and staying is a reason to stop, one on its way to this very spot is not). The
+        forecast's mean path is what counts: a cloud that only spreads (a hand at rest,
+        or one whose goals are not learned yet) is not a hand on its way."""
         if prediction.n_steps == 0:
             return False
         q = self.promp.trajectory(weights, [self.phase])
         caps = self.robot.capsule_clearance
-        later = caps.nearest(q, prediction.all_points(), prediction.radius, 1, False).min
-        now = caps.nearest(q, prediction.points[0], prediction.radius, 1, False).min
+        mean = prediction.points.mean(axis=1)  # (S, 3)
+        later = caps.nearest(q, mean, prediction.radius, 1, False).min
+        now = caps.nearest(q, mean[:1], prediction.radius, 1, False).min
         return later < self.margin and later < now - approach
 
     def _check_path(self, phase: float, weights, prediction: Prediction) -> tuple[float | None, float]:
@@ -264,28 +349,26 @@ class TemporalScaler:
         return max(conflict - back, self.phase)
 
     def _plan_stop(self, weights, z_stop: float) -> TemporalPlan:
-        if self.rate <= 0.0 or (isinstance(self._profile, Deceleration) and self.status == "stopped"):
+        """A slow-down to rest at ``z_stop`` (no closer than the braking distance)."""
+        if self.rate <= self.stop_threshold * self.max_rate:
             self._set(None, 0.0)
             return TemporalPlan("stopped", z_stop, None, 0.0)
-        room = 100.0 * (z_stop - self.phase)
-        if room <= 1e-6:  # already at the stop: brake as hard as the joints allow
-            z_stop = self.phase + self._braking_distance(weights)
-            room = 100.0 * (z_stop - self.phase)
+        room = max(100.0 * (z_stop - self.phase), 1e-6)
         gamma = min(self.gamma_opt, room * (1.0 - 1e-9))
         ratio = self._decel_ratio(weights, z_stop, gamma)
         while ratio > 1.0 and gamma < room * 0.999:  # gentler where there is room for it
             gamma = min(gamma * 1.5, room * (1.0 - 1e-9))
             ratio = self._decel_ratio(weights, z_stop, gamma)
         self._set(self._deceleration(z_stop, gamma), self.rate)
-        status = "hard_stop" if ratio > 1.0 else "slowing"
-        return TemporalPlan(status, z_stop, gamma, ratio)
+        hard = ratio > 1.0 or z_stop - self.phase <= 1.05 * self._braking_distance(weights)
+        return TemporalPlan("hard_stop" if hard else "slowing", z_stop, gamma, ratio)
 
     def _braking_distance(self, weights) -> float:
-        """Phase travelled braking at the joint acceleration limits, ``r^2 / (2 a_z)``,
-        with ``a_z = min_i a_max_i / |q_i'|`` (the path's own curvature ignored)."""
-        dq = np.abs(self.promp.trajectory(weights, [self.phase], 1)[0])
-        a_z = float(np.min(self.robot.acceleration_limit / np.maximum(dq, 1e-9)))
-        return max(self.rate**2 / (2.0 * a_z), 1e-6)
+        """Phase travelled braking as hard as the joint limits allow: for each joint,
+        moving at ``v = |q_i'| r`` with acceleration and jerk limits ``a``, ``j``, the stop
+        takes at most ``v^2 / (2 a) + v a / (2 j)`` rad (the deceleration has to build up),
+        i.e. that over ``|q_i'|`` in phase; the largest over the joints."""
+        return braking_phase(self.robot, np.abs(self.promp.trajectory(weights, [self.phase], 1)[0]), self.rate)
 
     def _deceleration(self, z_stop: float, gamma: float) -> Deceleration:
         return Deceleration(self.phase, z_stop, self.rate, gamma, slope(gamma, self.eps_start, self.eps_stop),
@@ -357,33 +440,26 @@ class TemporalScaler:
             self._table = (z.tolist(), r.tolist())
 
     # ------------------------------------------------------------ motion
+    def schedule(self) -> RateSchedule:
+        """The current profile, frozen (for a control loop that evaluates it elsewhere)."""
+        return RateSchedule(self._profile, self._table, self.rate, self.max_rate, self.status,
+                            self.last_plan.z_stop)
+
     def phase_rate(self, phase: float) -> float:
-        """Phase velocity (1/s, >= 0) at ``phase`` under the current profile."""
-        profile = self._profile
-        if phase >= 1.0:
-            return 0.0
-        if profile is None:
-            return self.rate
-        if type(profile) is Deceleration:
-            if phase >= profile.z_stop:
-                return 0.0
-            u = math.exp(profile.m * (profile.z_bar_c - 100.0 * phase)) / profile.eps_start
-            return max(profile.r0 * (u / (1.0 + u) - profile.eps_stop) / profile._norm, 0.0)
-        zs, rs = self._table
-        k = bisect.bisect_right(zs, phase)
-        if k <= 0:
-            return rs[0]
-        if k >= len(zs):
-            return self.max_rate
-        a = (phase - zs[k - 1]) / max(zs[k] - zs[k - 1], 1e-15)
-        return rs[k - 1] + a * (rs[k] - rs[k - 1])
+        """Phase velocity (1/s, >= 0) at ``phase`` under the current profile; the scaler
+        takes it that the arm is there and moves at this rate from now on."""
+        rate = self.schedule().phase_rate(phase)
+        self.phase, self.rate = max(self.phase, float(phase)), rate
+        return rate
 
     def rate_at(self, phase: float, time: float) -> float:
         """Phase velocity (1/s) at ``phase`` and ``time``: the slow-down is indexed by
-        phase, the return to speed by time (it starts from rest)."""
-        if type(self._profile) is Acceleration and phase < 1.0:
-            return float(min(self._profile.rate(time), self.max_rate))
-        return self.phase_rate(phase)
+        phase, the return to speed by time (it starts from rest); as :meth:`phase_rate`,
+        the scaler takes it that the arm moves at this rate from here."""
+        rate = self.schedule().rate_at(phase, time)
+        self.phase, self.rate = max(self.phase, float(phase)), rate
+        self.time = max(self.time, float(time))
+        return rate
 
     def advance(self, dt: float) -> tuple[float, float, float]:
         """Move ``dt`` seconds along the profile; returns (phase, rate, d rate / dt)."""

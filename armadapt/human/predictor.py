@@ -23,9 +23,9 @@ from .._io import write_text_atomic
 from ..errors import ArmadaptError, InputError
 from ..prediction import Prediction
 from .belief import BeliefTracker, TransitionModel
+from .forecast import ForecastState, forecast
 from .goals import Arrival, Departure, GoalComponent, GoalTracker, IncrementalGMM
 from .kalman import HandFilter
-from .particles import propagate
 
 FORMAT_NAME = "armadapt.human"
 FORMAT_VERSION = 1
@@ -163,80 +163,43 @@ class HumanPredictor:
     def predict(self, horizon: float = 1.0, dt: float = 0.05, n_particles: int = 50, rng=None) -> Prediction:
         """Forecast ``round(horizon / dt)`` steps of ``n_particles`` particles from the
         last observation (``t0``); see :class:`~armadapt.prediction.Prediction`."""
-        if not (np.isfinite(horizon) and horizon > 0 and np.isfinite(dt) and dt > 0):
-            raise InputError(f"horizon and dt must be positive, got horizon={horizon}, dt={dt}")
-        if int(n_particles) != n_particles or n_particles < 1:
-            raise InputError(f"n_particles must be a positive integer, got {n_particles!r}")
+        check_forecast_options(horizon, dt, n_particles)
+        gen = self.rng if rng is None else np.random.default_rng(rng)
+        return forecast(self.forecast_state(), horizon, dt, int(n_particles), gen)
+
+    def forecast_state(self) -> ForecastState:
+        """What a forecast needs, now (see :mod:`armadapt.human.forecast`)."""
         if not self.filter.initialized:
             raise ArmadaptError("predict needs at least one observation of the hand")
-        gen = self.rng if rng is None else np.random.default_rng(rng)
-        n_steps = max(int(round(horizon / dt)), 1)
-        m = int(n_particles)
         t0 = self._last_t
-        times = t0 + dt * np.arange(1, n_steps + 1)
         p0, v0 = self.filter.position, self.filter.velocity
-        # the estimate is at the filter's time; bring it to t0 when the marker was lost
-        lag = t0 - self.filter.time
-        p0 = p0 + v0 * lag
+        p0 = p0 + v0 * (t0 - self.filter.time)  # the estimate is at the filter's time; bring it to t0
         radius = self.params.hand_radius + self.params.uncertainty_sigmas * self.filter.position_std
+        par = self.params
+        common = dict(omega=0.0, accel_std=par.accel_std, dwell_sigma=par.dwell_sigma,
+                      velocity_spread=par.velocity_spread, arrive_radius=par.arrive_radius, substeps=par.substeps)
         if not self._ids:
-            return Prediction(t0, times, self._free_particles(p0, v0, dt, n_steps, m, gen), radius)
-        points = np.empty((n_steps, m, 3))
-        self._goal_particles(p0, v0, dt, n_steps, m, gen, points)
-        return Prediction(t0, times, points, radius)
-
-    def _free_particles(self, p0, v0, dt, n_steps, m, gen) -> np.ndarray:
-        """No goal yet: constant filtered velocity with a random walk in velocity."""
-        kicks = gen.standard_normal((n_steps, m, 3)) * self.params.velocity_spread * math.sqrt(dt)
-        vel = v0 + np.cumsum(kicks, axis=0)
-        return p0 + np.cumsum(vel * dt, axis=0)
-
-    def _goal_particles(self, p0, v0, dt, n_steps, m, gen, out) -> None:
+            empty = np.zeros((0, 3))
+            return ForecastState(t0, p0, v0, radius, empty, np.zeros((0, 3, 3)), np.zeros(0), np.zeros((0, 0)),
+                                 np.zeros(0), None, 0.0, **common)
         gmm = self.goal_tracker.gmm
-        k = len(self._ids)
         goals = gmm.means
         chol = np.array([np.linalg.cholesky(c.cov) for c in gmm.components])
-        dwell = np.array([c.dwell_mean if c.dwell_mean is not None else self.params.default_dwell
-                          for c in gmm.components])
-        next_cdf = np.empty((k, k))
+        dwell = np.array([c.dwell_mean if c.dwell_mean is not None else par.default_dwell for c in gmm.components])
+        next_cdf = np.empty((len(self._ids), len(self._ids)))
         for i, gid in enumerate(self._ids):
             next_cdf[i] = np.cumsum(self.transitions.prior(self._past_with(gid), self._ids))
         next_cdf[:, -1] = 1.0
-        n_legs = 4
-        start_mode = np.zeros(m, dtype=np.int64)
-        start_goal = np.empty(m, dtype=np.int64)
-        start_remaining = np.zeros(m)
-        resting = self.resting_goal in self._ids and not self.moving
-        if resting:
-            g = self._ids.index(self.resting_goal)
-            start_mode[:] = 1
-            start_goal[:] = g
-            elapsed = self._last_t - (self.goal_tracker.stay_start or self._last_t)
-            start_remaining[:] = self._residual_dwell(dwell[g], elapsed, m, gen)
+        resting, elapsed = None, 0.0
+        if self.resting_goal in self._ids and not self.moving:
+            resting = self._ids.index(self.resting_goal)
+            elapsed = t0 - (self.goal_tracker.stay_start or t0)
+            distance = 0.3
         else:
-            start_goal[:] = np.minimum(np.searchsorted(np.cumsum(self.belief_tracker.belief), gen.random(m)), k - 1)
-        distance = np.linalg.norm(goals[start_goal] - p0, axis=1).mean() if not resting else 0.3
-        omega = self.params.omega_scale / self._reach.duration(distance)
-        propagate(
-            p0, v0, goals, chol, next_cdf, dwell, self.params.dwell_sigma, omega, self.params.accel_std, dt,
-            n_steps, self.params.substeps, self.params.arrive_radius, start_mode, start_goal, start_remaining,
-            gen.standard_normal((m, n_steps, 3)), gen.random((m, n_legs)), gen.standard_normal((m, n_legs, 3)),
-            gen.standard_normal((m, n_legs)), out,
-        )
-
-    def _residual_dwell(self, mean: float, elapsed: float, m: int, gen) -> np.ndarray:
-        """Remaining dwell times given ``elapsed`` s already spent (log-normal, conditioned).
-
-        A stay that has outlasted its usual length has no sharp end (the person may be
-        waiting for something): the longer it has lasted, the longer it may still last,
-        ``Exp(0.2 s + 0.5 (elapsed - mean))``."""
-        s = self.params.dwell_sigma
-        total = mean * np.exp(s * gen.standard_normal(4 * m) - 0.5 * s * s)
-        left = total[total > elapsed][:m] - elapsed
-        if len(left) < m:
-            scale = 0.2 + 0.5 * max(elapsed - mean, 0.0)
-            left = np.concatenate([left, gen.exponential(scale, m - len(left))])
-        return left
+            distance = float(np.linalg.norm(goals - p0, axis=1) @ self.belief_tracker.belief)
+        common["omega"] = par.omega_scale / self._reach.duration(distance)
+        return ForecastState(t0, p0, v0, radius, goals, chol, dwell, next_cdf, self.belief_tracker.belief.copy(),
+                             resting, elapsed, **common)
 
     # ------------------------------------------------------------------- I/O
     def to_dict(self) -> dict:
@@ -332,6 +295,14 @@ class _ReachTiming:
         out.vec = np.array(doc["vec"], dtype=float)
         out.n = int(doc["n"])
         return out
+
+
+def check_forecast_options(horizon, dt, n_particles) -> None:
+    """Forecast options are positive: a horizon and a step (s) and a whole number of particles."""
+    if not (np.isfinite(horizon) and horizon > 0 and np.isfinite(dt) and dt > 0):
+        raise InputError(f"horizon and dt must be positive, got horizon={horizon}, dt={dt}")
+    if int(n_particles) != n_particles or n_particles < 1:
+        raise InputError(f"n_particles must be a positive integer, got {n_particles!r}")
 
 
 def _check_time(t, last: float) -> float:

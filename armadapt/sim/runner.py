@@ -94,6 +94,7 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     rec = _Recorder(robot.nq, motions[0].n_weights)
     dt = 1.0 / scene.simulation.control_rate
     adapter.start(0.0, state["q"])
+    recorded = None
     try:
         k = 0
         while human.cycles_done <= cycles and k * dt < max_time:
@@ -103,8 +104,9 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
             state["q"] = cmd.q
             true_hand = human.position(t)
             rec.tick(t, cmd, true_hand, obs, _separation(robot, mesh, cmd.q, true_hand, scene.human.hand_radius))
-            if adapter.last_prediction is not None and adapter.last_prediction.t0 == t:
-                rec.replan(adapter.last_prediction, adapter.weights, adapter.motion)
+            if adapter.last_prediction is not None and adapter.last_prediction is not recorded:
+                recorded = adapter.last_prediction
+                rec.replan(t, recorded, adapter.weights, adapter.motion)
             k += 1
     finally:
         adapter.close()
@@ -184,9 +186,10 @@ class _Recorder:
         r["hand_obs"].append(obs)
         r["separation"].append(separation)
 
-    def replan(self, prediction, weights, motion) -> None:
+    def replan(self, t, prediction, weights, motion) -> None:
+        """A plan taken over at time ``t``, with the forecast it was planned against."""
         pts = prediction.points[PREDICTION_STEPS, :PREDICTION_PARTICLES]
-        self.replans["replan_t"].append(prediction.t0)
+        self.replans["replan_t"].append(t)
         self.replans["prediction_points"].append(pts.astype(np.float32))
         self.replans["plan_weights"].append(np.asarray(weights, dtype=float))
         self.replans["plan_motion"].append(motion)

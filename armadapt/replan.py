@@ -1,0 +1,96 @@
+"""One replan, as a pure request -> result: the work the control loop hands off.
+
+The control loop (:class:`~armadapt.Adapter`) sends a :class:`ReplanRequest` (immutable
+snapshots: the plan being executed, where the arm will be at the hand-over, and the
+predictor's :class:`~armadapt.human.forecast.ForecastState`); a :class:`Replanner`
+forecasts the person, deforms the plan (:class:`~armadapt.SpatialDeformer`) and/or
+plans the phase rate (:class:`~armadapt.TemporalScaler`), and answers with a
+:class:`ReplanResult` for that hand-over. The replanner runs in a worker process
+(:mod:`armadapt.worker`) or, for simulation and tests, inline.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .adapt.spatial import SpatialDeformer
+from .adapt.temporal import RateSchedule, TemporalScaler
+from .human.forecast import ForecastState, forecast
+from .prediction import Prediction
+
+
+@dataclass(frozen=True, eq=False)
+class ReplanRequest:
+    """Plan for the hand-over at ``time`` (s), when the arm will be at ``phase`` of motion
+    ``motion`` moving at ``rate`` (1/s). ``epoch`` counts motion starts (a new one resets
+    the rate planning). ``weights``: the plan being executed; ``goal``: where the motion
+    must end (rad)."""
+
+    id: int
+    epoch: int
+    motion: int
+    phase: float
+    rate: float
+    time: float
+    nominal: float
+    weights: np.ndarray
+    goal: np.ndarray
+    forecast: ForecastState
+    horizon: float
+    forecast_dt: float
+    n_particles: int
+
+
+@dataclass(frozen=True, eq=False)
+class ReplanResult:
+    """The answer to request ``request_id``: new ``weights`` (None: keep the plan) with the
+    deformer's ``status`` and ``min_clearance`` (m), the rate ``schedule`` (None without
+    temporal scaling), the ``prediction`` it was planned against, and the seconds it took."""
+
+    request_id: int
+    motion: int
+    weights: np.ndarray | None
+    status: str | None
+    min_clearance: float
+    schedule: RateSchedule | None
+    prediction: Prediction
+    seconds: float
+
+
+class Replanner:
+    """Deformers and scalers of every motion of a task, one replan at a time."""
+
+    def __init__(self, robot, motions, dwells, mode: str, margin: float, deformer_options=None,
+                 scaler_options=None, seed: int = 0):
+        spatial = mode in ("spatial", "hybrid")
+        temporal = mode in ("temporal", "hybrid")
+        # each motion's end is kept clear for the dwell that follows it (a grasp or a release)
+        self.deformers = [SpatialDeformer(robot, p, margin=margin, hold=d, **(deformer_options or {}))
+                          for p, d in zip(motions, dwells, strict=True)] if spatial else None
+        self.scalers = [TemporalScaler(robot, p, margin=margin, hold=d, **(scaler_options or {}))
+                        for p, d in zip(motions, dwells, strict=True)] if temporal else None
+        self.rng = np.random.default_rng(seed)
+        self._epoch = -1
+
+    def run(self, req: ReplanRequest) -> ReplanResult:
+        start = time.perf_counter()
+        pred = forecast(req.forecast, req.horizon, req.forecast_dt, req.n_particles, self.rng)
+        weights, status, clearance, schedule = None, None, float("nan"), None
+        plan = req.weights
+        if self.deformers is not None:
+            d = self.deformers[req.motion].solve(req.phase, req.weights, pred, req.nominal, goal=req.goal)
+            weights, status, clearance = np.array(d.weights), d.status, d.min_clearance
+            plan = weights
+        if self.scalers is not None:
+            scaler = self.scalers[req.motion]
+            if req.epoch != self._epoch:  # a new motion: plan its rate from scratch
+                scaler.reset(req.phase, req.rate, req.time)
+            scaler.sync(req.phase, req.rate, req.time)
+            scaler.update(req.phase, plan, pred)
+            schedule = scaler.schedule()
+        self._epoch = req.epoch
+        return ReplanResult(req.id, req.motion, weights, status, clearance, schedule, pred,
+                            time.perf_counter() - start)

@@ -1,0 +1,205 @@
+"""The command stream a real arm accepts: the finite differences of what the adapter
+sends stay within the velocity, acceleration and jerk limits at 1 kHz and at 100 Hz,
+agree with the commanded velocities and accelerations, and a parked hand gives a calm
+stop. (A Franka Panda's controller checks exactly these differences, and faults.)"""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import armadapt as aa
+from armadapt.output import JerkLimitedOutput
+from armadapt.scene import Scene
+from armadapt.sim.human import SimulatedHuman
+from armadapt.sim.runner import human_params
+from armadapt.status import Reason, Word
+
+TOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def motions():
+    return Scene.load("pick_place").load_motions()
+
+
+def _differences(q, dt):
+    v = np.diff(q, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    j = np.diff(a, axis=0) / dt
+    return v, a, j
+
+
+def assert_stream_ok(robot, cmds, dt):
+    """Finite differences within every limit, and consistent with qd and qdd."""
+    q = np.array([c.q for c in cmds])
+    qd = np.array([c.qd for c in cmds])
+    qdd = np.array([c.qdd for c in cmds])
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))
+    assert np.all(q >= robot.lower - TOL) and np.all(q <= robot.upper + TOL)
+    v, a, j = _differences(q, dt)
+    assert np.all(np.abs(v) <= robot.velocity_limit * (1 + 1e-6))
+    assert np.all(np.abs(a) <= robot.acceleration_limit * (1 + 1e-6))
+    assert np.all(np.abs(j) <= robot.jerk_limit * (1 + 1e-6))
+    # what is commanded is what the positions do (to within one cycle of the next derivative)
+    assert np.all(np.abs(v - qd[1:]) <= robot.acceleration_limit * dt + 1e-9)
+    assert np.all(np.abs(np.diff(qd, axis=0) / dt - qdd[1:]) <= robot.jerk_limit * dt + 1e-9)
+
+
+def _human_hands(seconds, rate, seed, marker_rate=100.0):
+    """A simulated person's wrist marker at ``marker_rate``, None in the cycles between."""
+    scene = Scene.load("pick_place")
+    human = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=seed)
+    every = max(int(round(rate / marker_rate)), 1)
+    return [human.observe((k + 1) / rate) if k % every == 0 else None for k in range(int(seconds * rate))]
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                 HealthCheck.too_slow])
+@given(mode=st.sampled_from(["none", "spatial", "temporal", "hybrid"]), rate=st.sampled_from([100.0, 1000.0]),
+       seed=st.integers(0, 50), lose=st.floats(0.0, 1.0))
+def test_the_command_stream_keeps_every_limit(panda, motions, mode, rate, seed, lose):
+    """Random people, random marker losses, 1 kHz or 100 Hz control with markers at 100 Hz:
+    hand-overs, stops, hard stops (a lost hand), resumptions and motion changes included."""
+    hands = _human_hands(6.0, rate, seed)
+    k0 = int(lose * len(hands))
+    for k in range(k0, min(k0 + int(0.6 * rate), len(hands))):  # the marker lost for 0.6 s: come to rest
+        if hands[k] is not None:
+            hands[k] = np.full(3, np.nan)
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), mode, dwell=0.3,
+                         deformer_options={"clock": "modelled"})
+    dt = 1.0 / rate
+    cmds = [adapter.step((k + 1) * dt, h) for k, h in enumerate(hands)]
+    adapter.close()
+    assert_stream_ok(panda, cmds, dt)
+    assert not any(Reason.LIMITED in c.status.reasons for c in cmds)  # nothing needed correcting
+
+
+def test_a_stop_for_a_lost_hand_is_within_the_limits_and_comes_to_rest(panda, motions):
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", deformer_options={"clock": "modelled"})
+    dt = 0.001
+    hands = [np.array([1.5, 0.0, 0.3]) if k % 10 == 0 else None for k in range(1500)]
+    hands += [None] * 1500  # nothing seen from 1.5 s on
+    cmds = [adapter.step((k + 1) * dt, h) for k, h in enumerate(hands)]
+    adapter.close()
+    assert_stream_ok(panda, cmds, dt)
+    assert cmds[1400].rate > 0.2 and np.abs(cmds[1400].qd).max() > 0.05  # moving while seen
+    last = cmds[-1]
+    assert last.status.word is Word.STOPPED and Reason.HAND_LOST in last.status.reasons
+    assert np.abs(last.qd).max() < 1e-6 and np.abs(last.qdd).max() < 1e-3
+
+
+def test_the_output_tracks_jumps_and_brakes_within_the_limits(panda):
+    """Targets that jump (a new plan) and a brake from full speed, straight into Ruckig."""
+    out = JerkLimitedOutput(panda, panda.home)
+    dt = 0.001
+    cmds = []
+    target = panda.home + 0.3
+    for k in range(600):
+        if k == 300:
+            target = panda.home - 0.2  # a jump back
+        cmds.append(out.track(dt, target, np.zeros(7), np.zeros(7)))
+    for _ in range(800):
+        cmds.append(out.brake(dt))
+    assert_stream_ok(panda, cmds, dt)
+    assert np.abs(cmds[-1].qd).max() < 1e-9  # at rest
+    assert not any(c.corrected for c in cmds)
+
+
+def test_the_last_line_of_defence_never_lets_nan_out(panda):
+    out = JerkLimitedOutput(panda, panda.home)
+    bad = out.track(0.001, np.full(7, np.nan), np.zeros(7), np.zeros(7))
+    assert bad.corrected and np.all(np.isfinite(bad.q)) and np.allclose(bad.q, panda.home)
+
+
+def _parked(robot, promp, mode, seconds=6.0, rate=100.0):
+    """A hand parked on the path of the motion's middle: status changes over the run."""
+    hand = robot.tool_position(promp.mean([0.5])[0]) + [0.0, 0.0, -0.05]
+    adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), mode, deformer_options={"clock": "modelled"},
+                         repeat=False)
+    rng = np.random.default_rng(0)
+    words = []
+    dt = 1.0 / rate
+    for k in range(int(seconds * rate)):
+        sample = hand + rng.normal(0.0, 0.003, 3)  # a motion-capture marker's noise
+        words.append(adapter.step((k + 1) * dt, sample).status.word)
+    adapter.close()
+    changes = sum(a is not b for a, b in zip(words, words[1:]))
+    return changes, words
+
+
+@pytest.mark.parametrize("mode", ["temporal", "hybrid"])
+def test_a_parked_hand_gives_one_stop_not_a_stutter(panda, motions, mode):
+    changes, words = _parked(panda, motions[0], mode)
+    assert Word.STOPPED in words
+    assert changes <= 4, words  # e.g. executing -> slowing -> stopped (-> resuming -> executing)
+
+
+def test_the_documented_scaler_use_stops_short_of_a_parked_hand(panda, motions):
+    """TemporalScaler alone, as documented: update at each replan, phase_rate at each
+    cycle, the caller integrating the phase (no sync): it stops short of a parked hand."""
+    promp = motions[0]
+    scaler = aa.TemporalScaler(panda, promp)
+    hand = panda.tool_position(promp.mean([0.6])[0]) + [0.0, 0.0, -0.05]
+    mesh = panda.with_collision("mesh")
+    phase, dt, closest = 0.0, 0.01, np.inf
+    for k in range(600):
+        t = k * dt
+        if k % 5 == 0:
+            scaler.update(phase, promp.mu_w, aa.Prediction.static(hand, 0.08, t0=t, horizon=1.5))
+        phase = min(phase + scaler.phase_rate(phase) * dt, 1.0)
+        q = promp.mean([phase])[0]
+        closest = min(closest, mesh.clearance(q, [hand], 0.06).min)
+    assert phase < 0.6
+    assert closest > 0.0  # never touches the hand (capsules keep 10 cm; the mesh is inside them)
+
+
+@pytest.mark.parametrize("fault", ["raise", "hang", "die"])
+@pytest.mark.parametrize("block", [False, True])
+def test_a_failing_worker_is_reported_and_the_arm_comes_to_rest(panda, motions, fault, block):
+    """A real worker process that raises, hangs or dies: step keeps returning (never
+    blocks for long), says so, and brings the arm to rest within its limits."""
+    import time
+
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid", threaded=True, block_on_handover=block,
+                         handover_timeout=0.2)
+    try:
+        dt = 0.01
+        hands = [np.array([1.5, 0.0, 0.3])] * 300
+        cmds = [adapter.step((k + 1) * dt, h) for k, h in enumerate(hands[:80])]
+        adapter._worker.inject(fault)
+        start = time.perf_counter()
+        for k in range(80, 300):
+            cmds.append(adapter.step((k + 1) * dt, hands[k]))
+            if not block:
+                time.sleep(0.004)  # a real loop's period leaves the worker time to answer
+        assert time.perf_counter() - start < 120.0  # nothing hangs
+        flags = Reason.WORKER_FAILED | Reason.WORKER_LATE
+        assert any(c.status.reasons & flags for c in cmds[80:])
+        assert_stream_ok(panda, cmds, dt)
+        assert np.abs(cmds[-1].qd).max() < 1e-6  # at rest
+    finally:
+        adapter.close()
+    assert not adapter._worker.process.is_alive()  # no process outlives the adapter
+    adapter.close()  # idempotent
+
+
+def test_no_new_marker_is_not_a_lost_marker(panda, motions):
+    """hand=None in most cycles (a 1 kHz loop, 100 Hz motion capture) keeps the arm going;
+    NaN (lost) for longer than the timeout stops it."""
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "temporal")
+    cmds = [adapter.step((k + 1) * 0.001, np.array([1.5, 0.0, 0.3]) if k % 10 == 0 else None)
+            for k in range(2000)]
+    assert cmds[-1].rate > 0.2 and Reason.HAND_LOST not in cmds[-1].status.reasons
+    assert adapter.predictor.n_observations == 200  # the filter saw the samples only
+    adapter.close()
+
+
+def test_the_status_prints_as_before_and_reads_as_fields(panda, motions):
+    with aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial") as adapter:
+        cmd = adapter.step(0.01, np.full(3, np.nan))
+        for k in range(2, 60):
+            cmd = adapter.step(k * 0.01, np.full(3, np.nan))
+    assert isinstance(cmd.status, str) and cmd.status.startswith("stopped")
+    assert cmd.status == "stopped; hand lost" and cmd.status.word is Word.STOPPED
+    assert cmd.status.reasons == Reason.HAND_LOST
