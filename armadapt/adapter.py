@@ -49,6 +49,7 @@ import math
 import time as _time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import ruckig
 
@@ -159,6 +160,9 @@ class Adapter:
         inline = self._worker.replanner if isinstance(self._worker, InlineWorker) else None
         self.deformers = inline.deformers if inline is not None else None  # the inline replanner's (None threaded)
         self.output = JerkLimitedOutput(robot, motions[0].mean([0.0])[0])
+        self._v_lim = HEADROOM * np.asarray(robot.velocity_limit, dtype=float)
+        self._a_lim = HEADROOM * np.asarray(robot.acceleration_limit, dtype=float)
+        self._j_lim = HEADROOM * np.asarray(robot.jerk_limit, dtype=float)
         self._phase_otg: dict[float, ruckig.Ruckig] = {}
         self._phase_in, self._phase_out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
         self._phase_in.control_interface = ruckig.ControlInterface.Velocity
@@ -421,34 +425,28 @@ class Adapter:
         if (now is None or now["time"] != self.time or now["motion"] != self.motion or now["phase"] != self.phase
                 or now["weights"] is not self.weights):
             promp = self.motions[self.motion]
-            phi, dphi, ddphi = promp.basis.with_derivatives([self.phase])
-            wm = promp.weight_matrix(self.weights)
+            state = promp.basis.joint_state(promp.weight_matrix(self.weights), self.phase)
             now = self._now = {"time": self.time, "motion": self.motion, "phase": self.phase,
-                               "weights": self.weights, "q": wm @ phi[0], "dq_signed": wm @ dphi[0],
-                               "ddq_signed": wm @ ddphi[0]}
-            now["dq"], now["ddq"] = np.abs(now["dq_signed"]), np.abs(now["ddq_signed"])
+                               "weights": self.weights, "q": state[0], "dq_signed": state[1], "ddq_signed": state[2]}
+            now["dq"], now["ddq"] = np.abs(state[1]), np.abs(state[2])
+            now["caps"] = _phase_caps(now["dq"], now["ddq"], self.rate, self._v_lim, self._a_lim, self._j_lim)
         return now
 
     def _separation_now(self) -> float:
         now = self._plan_now()
         if "separation" not in now:
-            hand = self.predictor.filter.position
-            now["separation"] = self.robot.capsule_clearance.nearest(now["q"][None], hand[None], 0.0, 1, False).min
+            now["separation"] = self.robot.capsule_clearance.point_distance(now["q"], self.predictor.filter.position)
         return now["separation"]
 
     def _velocity_cap(self) -> float:
-        return float(np.min(HEADROOM * self.robot.velocity_limit / np.maximum(self._plan_now()["dq"], 1e-12)))
+        return self._plan_now()["caps"][0]
 
     def _phase_limits(self) -> tuple[float, float]:
         """Phase acceleration (1/s^2) and jerk (1/s^3) the joint limits allow here:
         ``q_i'' r^2 + q_i' r'`` within ``a_max_i`` and ``q_i' r''`` within ``j_max_i`` (the
         rest of the joint jerk is the output filter's)."""
-        now = self._plan_now()
-        dq = np.maximum(now["dq"], 1e-9)
-        rob = self.robot
-        spare = np.maximum(HEADROOM * rob.acceleration_limit - now["ddq"] * self.rate**2,
-                           0.05 * rob.acceleration_limit)
-        return float(np.min(spare / dq)), float(np.min(HEADROOM * rob.jerk_limit / dq))
+        caps = self._plan_now()["caps"]
+        return caps[1], caps[2]
 
     def _advance(self, desired: float, dt: float) -> None:
         """Move the phase over ``dt`` toward the rate ``desired``, with the phase's
@@ -507,3 +505,18 @@ class Adapter:
             reasons |= Reason.LIMITED
         return Command(out.q, out.qd, out.qdd, float(self.phase), Status(word, reasons), self.motion,
                        float(self.rate))
+
+
+@numba.njit(cache=True, nogil=True)
+def _phase_caps(dq, ddq, rate, v_lim, a_lim, j_lim):  # pragma: no cover - compiled
+    """(largest phase rate, phase acceleration, phase jerk) the joint limits allow where the
+    path has ``|q'|`` = ``dq`` and ``|q''|`` = ``ddq``: ``|q'| r <= v``, ``q'' r^2 + q' r' <= a``
+    (at least 5 % of it for the phase), ``q' r'' <= j``."""
+    v_cap, a_z, j_z = np.inf, np.inf, np.inf
+    for i in range(dq.shape[0]):
+        d = max(dq[i], 1e-12)
+        v_cap = min(v_cap, v_lim[i] / d)
+        d = max(dq[i], 1e-9)
+        a_z = min(a_z, max(a_lim[i] - ddq[i] * rate * rate, 0.05 * a_lim[i] / 0.9) / d)
+        j_z = min(j_z, j_lim[i] / d)
+    return v_cap, a_z, j_z

@@ -74,6 +74,14 @@ class RBFBasis:
         _rbf_all(z1, self.centers, float(self.width), out)
         return out[0], out[1], out[2]
 
+    def joint_state(self, weight_matrix: np.ndarray, z: float, out: np.ndarray | None = None) -> np.ndarray:
+        """``q``, ``q'``, ``q''`` (rows of a (3, D) array) of the weights (D, N) at one
+        phase ``z``, in one compiled call (a control loop's per-cycle evaluation)."""
+        wm = np.ascontiguousarray(weight_matrix, dtype=float)
+        out = np.empty((3, wm.shape[0])) if out is None else out
+        _joint_state(wm, self.centers, float(self.width), float(z), out)
+        return out
+
     def derivative_bound(self, order: int) -> np.ndarray:
         """``B_n >= max_z |phi_n^(order)(z)|`` over [0, 1], per basis function (N,).
 
@@ -172,6 +180,19 @@ def _rbf_all(z, centers, h, out):  # pragma: no cover - compiled
             out[0, t, i] = b[i] / s
             out[1, t, i] = b1[i] / s - b[i] * s1 / (s * s)
             out[2, t, i] = b2[i] / s - (2.0 * b1[i] * s1 + b[i] * s2) / (s * s) + 2.0 * b[i] * s1 * s1 / (s * s * s)
+
+
+@numba.njit(cache=True, nogil=True)
+def _joint_state(wm, centers, h, z, out):  # pragma: no cover - compiled
+    """``out[k] = wm @ phi^(k)(z)`` for k = 0, 1, 2 at one phase."""
+    basis = np.empty((3, 1, centers.shape[0]))
+    _rbf_all(np.array([z]), centers, h, basis)
+    for k in range(3):
+        for i in range(wm.shape[0]):
+            acc = 0.0
+            for n in range(wm.shape[1]):
+                acc += wm[i, n] * basis[k, 0, n]
+            out[k, i] = acc
 
 
 @numba.njit(cache=True, nogil=True)

@@ -36,6 +36,7 @@ import pinocchio as pin
 
 from . import geometry
 from .errors import InputError
+from .kinematics import fk_one
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,6 +220,17 @@ class CapsuleClearance:
             ch.parent, ch.axis, ch.kind, ch.q_index, dist, index, jac,
         )
         return NearestClearance(dist, index, jac if jacobian else None)
+
+    def point_distance(self, q: np.ndarray, point: np.ndarray) -> float:
+        """Distance (m) from the arm at one configuration ``q`` (nq,) to a point (3,): the
+        fast path of a control loop (no validation; ``q`` and ``point`` must be finite
+        float arrays), the same number as :meth:`nearest` with one zero-radius sphere."""
+        ch = self.chain
+        rots = np.empty((ch.n_joints, 3, 3))
+        origins = np.empty((ch.n_joints, 3))
+        return float(_point_distance(np.ascontiguousarray(q, dtype=float), ch.parent, ch.rot, ch.trans, ch.axis,
+                                     ch.kind, ch.q_index, self.prim_a, self.prim_b, self.prim_r, self.prim_joint,
+                                     np.ascontiguousarray(point, dtype=float), rots, origins))
 
     def world_segments(self, q) -> tuple[np.ndarray, np.ndarray]:
         """World endpoints (P, 3), (P, 3) of every capsule at configuration ``q``."""
@@ -464,6 +476,31 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
                     distance_jacobian(rots[k], origins[k], j, keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2],
                                        keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2], parent, axis, kind,
                                        q_index, jac[k, b, slot])
+
+
+@numba.njit(cache=True, nogil=True)
+def _point_distance(q, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint, point, rots,
+                    origins):  # pragma: no cover - compiled
+    """Smallest capsule distance to ``point`` at one configuration (see point_distance)."""
+    fk_one(q, parent, rot, trans, axis, kind, q_index, rots, origins, np.empty((3, 3)), np.empty((3, 3)))
+    best = np.inf
+    px, py, pz = point[0], point[1], point[2]
+    for p in range(prim_r.shape[0]):
+        j = prim_joint[p]
+        a0 = origins[j, 0] + rots[j, 0, 0] * prim_a[p, 0] + rots[j, 0, 1] * prim_a[p, 1] + rots[j, 0, 2] * prim_a[p, 2]
+        a1 = origins[j, 1] + rots[j, 1, 0] * prim_a[p, 0] + rots[j, 1, 1] * prim_a[p, 1] + rots[j, 1, 2] * prim_a[p, 2]
+        a2 = origins[j, 2] + rots[j, 2, 0] * prim_a[p, 0] + rots[j, 2, 1] * prim_a[p, 1] + rots[j, 2, 2] * prim_a[p, 2]
+        b0 = origins[j, 0] + rots[j, 0, 0] * prim_b[p, 0] + rots[j, 0, 1] * prim_b[p, 1] + rots[j, 0, 2] * prim_b[p, 2]
+        b1 = origins[j, 1] + rots[j, 1, 0] * prim_b[p, 0] + rots[j, 1, 1] * prim_b[p, 1] + rots[j, 1, 2] * prim_b[p, 2]
+        b2 = origins[j, 2] + rots[j, 2, 0] * prim_b[p, 0] + rots[j, 2, 1] * prim_b[p, 1] + rots[j, 2, 2] * prim_b[p, 2]
+        abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
+        denom = abx * abx + aby * aby + abz * abz
+        t = 0.0
+        if denom > 1e-24:
+            t = min(max(((px - a0) * abx + (py - a1) * aby + (pz - a2) * abz) / denom, 0.0), 1.0)
+        dx, dy, dz = px - a0 - t * abx, py - a1 - t * aby, pz - a2 - t * abz
+        best = min(best, np.sqrt(dx * dx + dy * dy + dz * dz) - prim_r[p])
+    return best
 
 
 @numba.njit(cache=True, nogil=True)

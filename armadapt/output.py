@@ -64,6 +64,11 @@ class JerkLimitedOutput:
         self._inp.max_jerk = self.j_max.tolist()
         self._inp.max_position = self.upper.tolist()
         self._inp.min_position = self.lower.tolist()
+        self._target_lo = np.concatenate([self.lower, -self.v_max, -self.a_max])
+        self._target_hi = np.concatenate([self.upper, self.v_max, self.a_max])
+        rob = self.robot
+        self._limit_lo = np.concatenate([rob.lower, -rob.velocity_limit, -rob.acceleration_limit])
+        self._limit_hi = np.concatenate([rob.upper, rob.velocity_limit, rob.acceleration_limit])
         self.reset(q0)
 
     def reset(self, q, qd=None, qdd=None) -> None:
@@ -88,14 +93,16 @@ class JerkLimitedOutput:
     def track(self, dt: float, q, qd, qdd) -> Output:
         """Move ``dt`` s toward the target state ``(q, qd, qdd)`` (clipped into the limits);
         a target that is not finite is never followed: the arm brakes, and says so."""
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))):
+        target = np.concatenate([q, qd, qdd])
+        if not np.isfinite(target.sum()):
             cmd = self.brake(dt)
             return Output(cmd.q, cmd.qd, cmd.qdd, corrected=True)
+        np.clip(target, self._target_lo, self._target_hi, out=target)
+        n = self.nq
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Position
-        inp.target_position = np.clip(q, self.lower, self.upper).tolist()
-        inp.target_velocity = np.clip(qd, -self.v_max, self.v_max).tolist()
-        inp.target_acceleration = np.clip(qdd, -self.a_max, self.a_max).tolist()
+        inp.target_position, inp.target_velocity, inp.target_acceleration = (
+            target[:n].tolist(), target[n:2 * n].tolist(), target[2 * n:].tolist())
         return self._step(dt)
 
     def brake(self, dt: float) -> Output:
@@ -153,12 +160,13 @@ class JerkLimitedOutput:
 
     def _checked(self, q, qd, qdd) -> Output:
         """The last line of defence: finite and inside every limit, or corrected and said so."""
-        corrected = not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd)))
+        n = self.nq
+        state = np.concatenate([q, qd, qdd])
+        corrected = not np.isfinite(state.sum())
         if corrected:  # never send NaN: hold the last good state
-            q, qd, qdd = self.q.copy(), np.zeros(self.nq), np.zeros(self.nq)
-        rob = self.robot
-        clipped = (np.clip(q, rob.lower, rob.upper), np.clip(qd, -rob.velocity_limit, rob.velocity_limit),
-                   np.clip(qdd, -rob.acceleration_limit, rob.acceleration_limit))
-        corrected |= not (np.array_equal(clipped[0], q) and np.array_equal(clipped[1], qd)
-                          and np.array_equal(clipped[2], qdd))
-        return Output(*clipped, corrected=corrected)
+            state = np.concatenate([self.q, np.zeros(2 * n)])
+        outside = (state < self._limit_lo) | (state > self._limit_hi)
+        if outside.any():
+            np.clip(state, self._limit_lo, self._limit_hi, out=state)
+            corrected = True
+        return Output(state[:n], state[n:2 * n], state[2 * n:], corrected=corrected)

@@ -55,6 +55,9 @@ _REASON_TEXT = {
 }
 
 
+_CACHE: dict = {}
+
+
 class Status(str):
     """``word`` and ``reasons``, as the string ``"word; reason, reason"``."""
 
@@ -62,6 +65,10 @@ class Status(str):
     reasons: Reason
 
     def __new__(cls, word: Word, reasons: Reason = Reason.NONE) -> Status:
+        key = (word, reasons)
+        cached = _CACHE.get(key)
+        if cached is not None:  # a control loop makes the same few statuses over and over
+            return cached
         word = Word(word)
         text = word.value
         parts = [_REASON_TEXT[r] for r in _REASON_TEXT if r in reasons]
@@ -69,6 +76,8 @@ class Status(str):
             text += "; " + ", ".join(parts)
         obj = super().__new__(cls, text)
         obj.word, obj.reasons = word, Reason(reasons)
+        if len(_CACHE) < 1024:
+            _CACHE[key] = obj
         return obj
 
     def __reduce__(self):

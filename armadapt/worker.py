@@ -85,9 +85,18 @@ class ProcessWorker:
         self._failed: str | None = None
         self._waiting_since: float | None = None  # when the oldest unanswered request was sent
         self._closed = False
-        if not self._conn.poll(start_timeout):
-            self.close()
-            raise ArmadaptError(f"the replanning worker did not start within {start_timeout:.0f} s")
+        deadline = time.perf_counter() + start_timeout
+        while not self._conn.poll(0.05):
+            if not self.process.is_alive():
+                code = self.process.exitcode
+                self.close()
+                raise ArmadaptError(
+                    f"the replanning worker process exited while starting (code {code}); a script that makes a "
+                    "threaded Adapter must do so under 'if __name__ == \"__main__\":' (the worker is started "
+                    "with 'spawn' and imports the script again)")
+            if time.perf_counter() > deadline:
+                self.close()
+                raise ArmadaptError(f"the replanning worker did not start within {start_timeout:.0f} s")
         kind, payload = self._recv()
         if kind != "ready":
             self.close()

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from armadapt.human.kalman import HandFilter, _mahalanobis3
+from armadapt.human.kalman import HandFilter
 
 NOISE = 0.005 / np.sqrt(3)  # 5 mm RMS 3-D marker error
 
@@ -66,10 +66,34 @@ def test_lost_marker_predicts_and_irregular_rates():
     assert g.velocity[0] == pytest.approx(0.3, abs=0.02)
 
 
-def test_mahalanobis_helper():
+def test_the_compiled_cycle_is_filterpys_predict_and_update():
+    """cv_step against filterpy's KalmanFilter.predict/update on the same model, over a
+    noisy stream with irregular steps (the reference it replaces)."""
+    import math
+
+    from filterpy.kalman import KalmanFilter
+
+    from armadapt.human.kalman import cv_step
+
     rng = np.random.default_rng(0)
-    for _ in range(20):
-        a = rng.normal(size=(3, 3))
-        s = a @ a.T + 0.1 * np.eye(3)
-        y = rng.normal(size=3)
-        assert _mahalanobis3(s, y) == pytest.approx(y @ np.linalg.solve(s, y), rel=1e-10)
+    q, r = 0.15, 0.003
+    ref = KalmanFilter(dim_x=6, dim_z=3)
+    ref.H = np.hstack([np.eye(3), np.zeros((3, 3))])
+    ref.R = np.eye(3) * r**2
+    ref.x = np.zeros((6, 1))
+    ref.P = np.diag([r**2] * 3 + [1.0] * 3)
+    x, P = ref.x.copy(), ref.P.copy()
+    for k in range(300):
+        dt = 0.01 * (1.0 + 0.2 * rng.uniform(-1, 1))
+        f = np.eye(6)
+        f[0, 3] = f[1, 4] = f[2, 5] = dt
+        qm = np.zeros((6, 6))
+        for i in range(3):
+            qm[i, i], qm[i, i + 3], qm[i + 3, i], qm[i + 3, i + 3] = q * dt**3 / 3, q * dt**2 / 2, q * dt**2 / 2, q * dt
+        ref.predict(F=f, Q=qm)
+        z = np.array([math.sin(k * 0.05), 0.3 * k * 0.01, 0.1]) + rng.normal(0, r, 3)
+        measure = k % 7 != 3  # some samples lost
+        if measure:
+            ref.update(z.reshape(3, 1))
+        assert cv_step(x, P, dt, q, r**2, z, 1e9, measure) == measure
+        assert np.allclose(x, ref.x, rtol=0, atol=1e-12) and np.allclose(P, ref.P, rtol=0, atol=1e-14)

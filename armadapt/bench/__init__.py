@@ -14,7 +14,7 @@ import os
 
 from .harness import Section
 
-SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "replay")
+SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "loop", "replay")
 
 
 def machine() -> str:

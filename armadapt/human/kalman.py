@@ -13,13 +13,17 @@ without updating. A measurement whose squared Mahalanobis distance
 ``y^T S^-1 y`` (``y`` the innovation, ``S`` its covariance) exceeds ``gate^2`` is an
 outlier and is skipped; after ``max_rejects`` in a row, or once the marker was lost
 for longer than ``reset_after``, the filter restarts at the next measurement (the
-hand really is somewhere else). The filtering itself is filterpy's ``KalmanFilter``.
+hand really is somewhere else). The state lives in filterpy's ``KalmanFilter``; one
+cycle's predict and update (Joseph form, as filterpy's) run in a compiled kernel
+(:func:`cv_step`, 100x fewer Python calls on a 1 kHz control loop), tested against
+filterpy's own ``predict``/``update``.
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
@@ -74,20 +78,6 @@ class HandFilter:
         self.time = self.last_measurement = t
         self.rejects = 0
 
-    def _predict(self, t: float) -> None:
-        dt = t - self.time
-        if dt <= 0:
-            return
-        f = np.eye(6)
-        f[0, 3] = f[1, 4] = f[2, 5] = dt
-        q = self.accel_density
-        a, b, c = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
-        qm = np.zeros((6, 6))
-        for i in range(3):
-            qm[i, i], qm[i, i + 3], qm[i + 3, i], qm[i + 3, i + 3] = a, b, b, c
-        self.kf.predict(F=f, Q=qm)
-        self.time = t
-
     def update(self, t: float, p) -> bool:
         """Take the sample ``p`` (3,) at time ``t`` (NaN = marker lost). Returns whether
         the sample was used (False for a lost or rejected sample)."""
@@ -100,21 +90,21 @@ class HandFilter:
         if not lost and t - self.last_measurement > self.reset_after:
             self._start(t, np.asarray(p, dtype=float))
             return True
-        self._predict(t)
+        dt = max(t - self.time, 0.0)
+        z = np.zeros(3) if lost else np.asarray(p, dtype=float)
+        used = cv_step(self.kf.x, self.kf.P, dt, self.accel_density, self.measurement_noise**2, z, self.gate**2,
+                       not lost)
+        self.time = max(self.time, t)
         if lost:
             return False
-        z = np.asarray(p, dtype=float).reshape(3, 1)
-        innovation = (z - self.kf.x[:3])[:, 0]
-        d2 = _mahalanobis3(self.kf.P[:3, :3] + self.kf.R, innovation)
-        if d2 > self.gate**2:
+        if not used:
             self.rejects += 1
             self.rejected_total += 1
             if self.rejects >= self.max_rejects:
-                self._start(t, z[:, 0])
+                self._start(t, z)
                 return True
             return False
         self.rejects = 0
-        self.kf.update(z)
         self.last_measurement = t
         return True
 
@@ -130,15 +120,65 @@ class HandFilter:
         }
 
 
-def _mahalanobis3(s: np.ndarray, y: np.ndarray) -> float:
-    """``y^T s^-1 y`` for a symmetric positive definite 3x3 ``s`` (cofactors: a
-    numpy solve costs ~40 us per call here)."""
-    a, b, c = float(s[0, 0]), float(s[0, 1]), float(s[0, 2])
-    d, e, f = float(s[1, 1]), float(s[1, 2]), float(s[2, 2])
-    x0, x1, x2 = float(y[0]), float(y[1]), float(y[2])
-    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
-    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * c00 + b * c01 + c * c02
-    quad = (c00 * x0 * x0 + c11 * x1 * x1 + c22 * x2 * x2
-            + 2.0 * (c01 * x0 * x1 + c02 * x0 * x2 + c12 * x1 * x2))
-    return quad / det
+@numba.njit(cache=True, nogil=True)
+def cv_step(x, P, dt, q, r2, z, gate2, measure):  # pragma: no cover - compiled
+    """One constant-velocity Kalman cycle in place on ``x`` (6, 1) and ``P`` (6, 6):
+    predict over ``dt`` (F, Q of the module docstring), then, if ``measure``, the gate on
+    ``y^T S^-1 y`` and the update with ``z`` (3,) (Joseph form ``(I-KH) P (I-KH)^T + K R
+    K^T``). Returns whether the measurement was used."""
+    if dt > 0.0:
+        a, b, c = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+        for i in range(3):
+            x[i, 0] += dt * x[i + 3, 0]
+        # P <- F P F^T + Q with F = [[I, dt I], [0, I]]
+        fp = P.copy()
+        for i in range(3):
+            for j in range(6):
+                fp[i, j] = P[i, j] + dt * P[i + 3, j]
+        for i in range(6):
+            for j in range(3):
+                P[i, j] = fp[i, j] + dt * fp[i, j + 3]
+            for j in range(3, 6):
+                P[i, j] = fp[i, j]
+        for i in range(3):
+            P[i, i] += a
+            P[i, i + 3] += b
+            P[i + 3, i] += b
+            P[i + 3, i + 3] += c
+    if not measure:
+        return False
+    s = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            s[i, j] = P[i, j] + (r2 if i == j else 0.0)
+    y = np.empty(3)
+    for i in range(3):
+        y[i] = z[i] - x[i, 0]
+    s_inv = np.linalg.inv(s)
+    d2 = 0.0
+    for i in range(3):
+        for j in range(3):
+            d2 += y[i] * s_inv[i, j] * y[j]
+    if d2 > gate2:
+        return False
+    k = np.zeros((6, 3))  # K = P H^T S^-1, H = [I 0]
+    for i in range(6):
+        for j in range(3):
+            for m in range(3):
+                k[i, j] += P[i, m] * s_inv[m, j]
+    for i in range(6):
+        for j in range(3):
+            x[i, 0] += k[i, j] * y[j]
+    ikh = np.eye(6)
+    for i in range(6):
+        for j in range(3):
+            ikh[i, j] -= k[i, j]
+    tmp = ikh @ P
+    new = tmp @ ikh.T
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for m in range(3):
+                acc += k[i, m] * r2 * k[j, m]
+            P[i, j] = new[i, j] + acc
+    return True

@@ -1,0 +1,90 @@
+"""Loop section: the control loop at 1 kHz (and 100 Hz) in real time, replans running.
+
+The shipped pick-and-place scene in hybrid mode with ``threaded=True`` (the replanner
+in its worker process), a simulated person whose wrist marker arrives at 100 Hz
+(``hand=None`` in the cycles between), paced against the wall clock: each cycle waits
+for its start time, calls ``Adapter.step`` and measures how long the call took. An
+overrun is a step that took longer than the period. As a real control script would,
+the loop freezes the objects made during set-up out of the garbage collector's way
+and turns automatic collection off while it runs (``gc.freeze(); gc.disable()``); the
+same loop with the collector on is measured too.
+"""
+
+from __future__ import annotations
+
+import gc
+import time
+
+import numpy as np
+
+from ..adapter import Adapter
+from ..human.predictor import HumanPredictor
+from ..robot import Robot
+from ..scene import Scene
+from ..sim.human import SimulatedHuman
+from ..sim.runner import human_params, learn_human
+from ..status import Reason
+from .harness import Section, Timing, fmt_time
+
+
+def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate: float = 100.0,
+                 collect: bool = False, seed: int = 0) -> dict:
+    """Run the loop in real time; returns step times (s), commands' status reasons, replans."""
+    scene = Scene.load("pick_place")
+    robot = Robot.load(scene.robot)
+    predictor = HumanPredictor.from_dict(learn_human(scene, seed).to_dict())
+    person = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=seed + 1)
+    every = max(int(round(rate / marker_rate)), 1)
+    period = 1.0 / rate
+    n = int(seconds * rate)
+    steps = np.empty(n)
+    reasons = Reason.NONE
+    with Adapter(robot, scene.load_motions(), predictor, mode, dwell=scene.dwell, threaded=True) as adapter:
+        for k in range(int(0.5 * rate)):  # warm-up cycles (compiled kernels, caches), not timed
+            adapter.step((k + 1) * period, person.observe((k + 1) * period) if k % every == 0 else None)
+        t0 = (int(0.5 * rate) + 1) * period
+        hands = [person.observe(t0 + k * period) if k % every == 0 else None for k in range(n)]
+        gc.collect()
+        gc.freeze()
+        if not collect:
+            gc.disable()
+        try:
+            start = time.perf_counter()
+            for k in range(n):
+                due = start + k * period
+                while time.perf_counter() < due - 2e-4:
+                    time.sleep(5e-5)
+                while time.perf_counter() < due:
+                    pass
+                tick = time.perf_counter()
+                cmd = adapter.step(t0 + k * period, hands[k])
+                steps[k] = time.perf_counter() - tick
+                reasons |= cmd.status.reasons
+        finally:
+            gc.enable()
+            gc.unfreeze()
+        replans = len(adapter.replan_times)
+    return {"steps": steps, "reasons": reasons, "replans": replans, "period": period}
+
+
+def _row(sec: Section, label: str, out: dict, target: bool) -> None:
+    steps, period = out["steps"], out["period"]
+    timing = Timing(steps)
+    over = int(np.sum(steps > period))
+    sec.add(f"{label}: step median, p99, p99.9, max",
+            f"{fmt_time(timing.median)}, {fmt_time(timing.p99)}, {fmt_time(float(np.percentile(steps, 99.9)))}, "
+            f"{fmt_time(float(steps.max()))} (n={len(steps)}, {out['replans']} replans taken over)",
+            "p99 < 0.3 ms, max < 1 ms" if target else "",
+            (timing.p99 < 0.3e-3 and steps.max() < 1e-3) if target else None)
+    flags = out["reasons"] & (Reason.WORKER_LATE | Reason.WORKER_FAILED | Reason.LIMITED)
+    sec.add(f"{label}: overruns (steps longer than the {fmt_time(period)} period); worker or limit flags",
+            f"{over}; {flags.name if flags else 'none'}", "0" if target else "", over == 0 if target else None)
+
+
+def run(quick: bool = False) -> Section:
+    sec = Section("Control loop (armadapt.Adapter, threaded=True, hybrid, pick-and-place, markers at 100 Hz)")
+    seconds = 4.0 if quick else 30.0
+    _row(sec, "1 kHz", control_loop(1000.0, seconds), True)
+    _row(sec, "100 Hz", control_loop(100.0, seconds), True)
+    _row(sec, "1 kHz, garbage collector on", control_loop(1000.0, seconds, collect=True), False)
+    return sec
