@@ -54,6 +54,7 @@ import numpy as np
 import ruckig
 
 from .adapt.ssm import SpeedSeparationMonitor
+from .basis import joint_state_at
 from .errors import InputError
 from .output import JerkLimitedOutput
 from .promp import ProMP
@@ -148,7 +149,7 @@ class Adapter:
         self.handover_timeout = _number(handover_timeout, "handover_timeout", strict=True)
         self.threaded, self.block_on_handover = bool(threaded), bool(block_on_handover)
         self.replan_times: list[float] = []
-        self.last_prediction = None
+        self._last_prediction = None
         self.arrivals: list[Arrival] = []
         self.completed = 0
         self._worker = None
@@ -156,13 +157,18 @@ class Adapter:
             args = dict(robot=robot, motions=motions, dwells=self.dwells, mode=mode, margin=self.margin,
                         deformer_options=dict(deformer_options or {}), scaler_options=dict(scaler_options or {}),
                         seed=int(prediction_seed))
-            self._worker = ProcessWorker(args) if self.threaded else InlineWorker(lambda: Replanner(**args))
+            if self.threaded:  # room for a result: its forecast's points, twice over, and the rest
+                points = 8 * 3 * self.n_particles * max(int(round(self.horizon / self.forecast_dt)), 1)
+                self._worker = ProcessWorker(args, result_capacity=2 * points + (1 << 20), predictor=predictor)
+            else:
+                self._worker = InlineWorker(lambda: Replanner(**args))
         inline = self._worker.replanner if isinstance(self._worker, InlineWorker) else None
         self.deformers = inline.deformers if inline is not None else None  # the inline replanner's (None threaded)
         self.output = JerkLimitedOutput(robot, motions[0].mean([0.0])[0])
         self._v_lim = HEADROOM * np.asarray(robot.velocity_limit, dtype=float)
         self._a_lim = HEADROOM * np.asarray(robot.acceleration_limit, dtype=float)
         self._j_lim = HEADROOM * np.asarray(robot.jerk_limit, dtype=float)
+        self._displacement = np.ascontiguousarray(robot.displacement_bound, dtype=float)
         self._phase_otg: dict[float, ruckig.Ruckig] = {}
         self._phase_in, self._phase_out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
         self._phase_in.control_interface = ruckig.ControlInterface.Velocity
@@ -179,13 +185,22 @@ class Adapter:
         self.schedule = None
         self._epoch = 0
         self._asked: int | None = None
+        self._ask_next = False
         self._request_id = 0
         self._fault = Reason.NONE
         self._word_state = Word.EXECUTING
         self._stopped_since: float | None = None
         self._going_on = False
-        self._now: dict | None = None
+        self._now: _PlanNow | None = None
         self._closed = False
+
+    @property
+    def last_prediction(self):
+        """The forecast the newest plan was made against (None before the first); with
+        ``threaded=True`` it is fetched from the worker on access, off the control cycle."""
+        if isinstance(self._worker, ProcessWorker):
+            return self._worker.latest_prediction()
+        return self._last_prediction
 
     # ------------------------------------------------------------ lifetime
     def __enter__(self) -> Adapter:
@@ -195,9 +210,15 @@ class Adapter:
         self.close()
 
     def close(self) -> None:
-        """Stop the replanning worker (idempotent; no process or thread outlives it)."""
+        """Stop the replanning worker (idempotent; no process or thread outlives it).
+        Threaded, ``adapter.predictor`` is first brought up to date with what the worker's
+        copy learned (it learns there, off the control loop)."""
         if not self._closed:
             self._closed = True
+            if isinstance(self._worker, ProcessWorker):
+                learned = self._worker.learned_predictor()
+                if learned is not None:
+                    self.predictor.update_from(learned)
             if self._worker is not None:
                 self._worker.close()
 
@@ -218,14 +239,11 @@ class Adapter:
         (NaN: lost; None: no new sample this cycle); returns the command for time ``t``."""
         t = self._check_time(t)
         if hand is not None:
-            hand = np.asarray(hand, dtype=float)
-            if hand.shape != (3,):
-                raise InputError(f"hand must have shape (3,) or be None, got {hand.shape}")
-            self.predictor.observe(t, hand)
-            if np.all(np.isfinite(hand)):
-                self.last_seen = t
+            self._observe(t, hand)
         if self.time is None:
             self.start(t)
+        if self._worker is not None:
+            self._worker.poll()
         dt = t - self.time
         self.time = t
         if self.done:
@@ -240,6 +258,9 @@ class Adapter:
         if ask:
             self._take_over()
             self.next_replan = max(self.next_replan + self.replan_period, t)
+            ask, self._ask_next = False, True  # spread the hand-off over two cycles: take over now, ask next
+        elif self._ask_next:
+            ask, self._ask_next = True, False
         desired, word, reasons = self._desired_rate()
         if ask:
             self._ask(desired)  # the arm heads for this rate: the hand-over state follows from it
@@ -248,6 +269,21 @@ class Adapter:
             self._finish_motion(t)
             return self._emit(dt, Word.DWELL, reasons)
         return self._emit(dt, word, reasons)
+
+    def _observe(self, t: float, hand) -> None:
+        """A new wrist sample. Threaded, only the hand filter runs here and the learning
+        runs in the worker (its copy of the predictor gets every sample through shared
+        memory); inline, the predictor observes it."""
+        hand = np.asarray(hand, dtype=float)
+        if hand.shape != (3,):
+            raise InputError(f"hand must have shape (3,) or be None, got {hand.shape}")
+        if isinstance(self._worker, ProcessWorker):
+            self.predictor.filter.update(t, hand)
+            self._worker.observe(t, hand)
+        else:
+            self.predictor.observe(t, hand)
+        if math.isfinite(hand[0]) and math.isfinite(hand[1]) and math.isfinite(hand[2]):
+            self.last_seen = t
 
     def _check_time(self, t) -> float:
         try:
@@ -307,6 +343,10 @@ class Adapter:
             elif result is not None:
                 self._handover(result)
                 self._fault = Reason.NONE
+
+    def _watch(self) -> None:
+        """Is the worker alive, did its last answer fail, is an answer late? (In the cycle
+        after the take-over, with the next request.)"""
         health = self._worker.health(_time.perf_counter(), self.late_after)
         if not health.alive or (health.failed and self._fault is Reason.NONE):
             self._fault = Reason.WORKER_FAILED
@@ -318,25 +358,29 @@ class Adapter:
         will be then: its rate heading for ``desired`` within the phase's limits."""
         if self._worker is None or not self.predictor.filter.initialized:
             return
+        self._watch()
         self._request_id += 1
-        period = self.replan_period
+        period = self.next_replan - self.time  # to the hand-over
         a_z, _ = self._phase_limits()
         rate = float(np.clip(desired, self.rate - a_z * period, self.rate + a_z * period))
         request = ReplanRequest(
             self._request_id, self._epoch, self.motion, min(self.phase + 0.5 * (self.rate + rate) * period, 1.0),
             rate, self.time + period, self._nominal(), self.weights.copy(), self.goal,
-            self.predictor.forecast_state(), self.horizon, self.forecast_dt, self.n_particles)
+            None if isinstance(self._worker, ProcessWorker) else self.predictor.forecast_state(),
+            self.horizon, self.forecast_dt, self.n_particles,
+            self._worker.observed if isinstance(self._worker, ProcessWorker) else -1)
         self._worker.submit(request, _time.perf_counter())
         self._asked = request.id
 
     def _handover(self, result: ReplanResult) -> None:
         """Take over the plan and the rate schedule solved for this tick (same motion only)."""
-        self.last_prediction = result.prediction
+        if result.prediction is not None:
+            self._last_prediction = result.prediction
         self.replan_times.append(result.seconds)
         if result.motion != self.motion:
             return
         if result.weights is not None and np.all(np.isfinite(result.weights)):
-            self.weights = result.weights
+            self.weights = np.array(result.weights)  # writable, contiguous: what the compiled kernels take
             self.plan_status = result.status
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"
@@ -415,38 +459,37 @@ class Adapter:
         filt = self.predictor.filter
         if not filt.initialized:
             return math.inf
-        speed = float(np.max(self.robot.displacement_bound @ self._plan_now()["dq"]))
-        return self.ssm.rate_cap(self._separation_now(), filt.speed, speed)
+        return self.ssm.rate_cap(self._separation_now(), filt.speed, self._plan_now().path_speed)
 
-    def _plan_now(self) -> dict:
-        """The plan at the current phase: ``q``, ``|dq/dz|`` and ``|d2q/dz2|``, and (on first
-        use) the capsule separation to the filtered hand; computed once per cycle."""
+    def _plan_now(self) -> _PlanNow:
+        """The plan at the current phase (computed once per cycle, in one compiled call)."""
         now = self._now
-        if (now is None or now["time"] != self.time or now["motion"] != self.motion or now["phase"] != self.phase
-                or now["weights"] is not self.weights):
+        if (now is None or now.time != self.time or now.motion != self.motion or now.phase != self.phase
+                or now.weights is not self.weights):
             promp = self.motions[self.motion]
-            state = promp.basis.joint_state(promp.weight_matrix(self.weights), self.phase)
-            now = self._now = {"time": self.time, "motion": self.motion, "phase": self.phase,
-                               "weights": self.weights, "q": state[0], "dq_signed": state[1], "ddq_signed": state[2]}
-            now["dq"], now["ddq"] = np.abs(state[1]), np.abs(state[2])
-            now["caps"] = _phase_caps(now["dq"], now["ddq"], self.rate, self._v_lim, self._a_lim, self._j_lim)
+            now = self._now = _PlanNow(self.time, self.motion, self.phase, self.weights)
+            now.state, caps = _plan_state(self.weights, promp.n_joints, promp.basis.centers,
+                                          float(promp.basis.width), self.phase, self.rate, self._v_lim,
+                                          self._a_lim, self._j_lim, self._displacement)
+            now.v_cap, now.a_z, now.j_z, now.path_speed = caps
         return now
 
     def _separation_now(self) -> float:
         now = self._plan_now()
-        if "separation" not in now:
-            now["separation"] = self.robot.capsule_clearance.point_distance(now["q"], self.predictor.filter.position)
-        return now["separation"]
+        if now.separation is None:
+            now.separation = self.robot.capsule_clearance.point_distance(now.state[0],
+                                                                        self.predictor.filter.position)
+        return now.separation
 
     def _velocity_cap(self) -> float:
-        return self._plan_now()["caps"][0]
+        return self._plan_now().v_cap
 
     def _phase_limits(self) -> tuple[float, float]:
         """Phase acceleration (1/s^2) and jerk (1/s^3) the joint limits allow here:
         ``q_i'' r^2 + q_i' r'`` within ``a_max_i`` and ``q_i' r''`` within ``j_max_i`` (the
         rest of the joint jerk is the output filter's)."""
-        caps = self._plan_now()["caps"]
-        return caps[1], caps[2]
+        now = self._plan_now()
+        return now.a_z, now.j_z
 
     def _advance(self, desired: float, dt: float) -> None:
         """Move the phase over ``dt`` toward the rate ``desired``, with the phase's
@@ -496,15 +539,43 @@ class Adapter:
             out = self.output.track(dt, q_end, np.zeros(self.robot.nq), np.zeros(self.robot.nq)) if dt > 0 \
                 else self.output.hold()
         else:
-            now = self._plan_now()
-            qd = now["dq_signed"] * self.rate
-            qdd = now["ddq_signed"] * self.rate**2 + now["dq_signed"] * self.rate_dot
-            out = self.output.track(dt, now["q"], qd, qdd) if dt > 0 else self.output.hold()
+            q, dq, ddq = self._plan_now().state
+            qd = dq * self.rate
+            qdd = ddq * self.rate**2 + dq * self.rate_dot
+            out = self.output.track(dt, q, qd, qdd) if dt > 0 else self.output.hold()
             word = self._word(word)
         if out.corrected:
             reasons |= Reason.LIMITED
         return Command(out.q, out.qd, out.qdd, float(self.phase), Status(word, reasons), self.motion,
                        float(self.rate))
+
+
+class _PlanNow:
+    """The plan at one cycle: ``state`` (3, D) = q, dq/dz, d2q/dz2; the caps the joint
+    limits put on the phase (``v_cap`` 1/s, ``a_z`` 1/s^2, ``j_z`` 1/s^3); ``path_speed``
+    (m per unit phase, the fastest point of the arm); the separation to the hand (m, on
+    first use)."""
+
+    __slots__ = ("time", "motion", "phase", "weights", "state", "v_cap", "a_z", "j_z", "path_speed",
+                 "separation")
+
+    def __init__(self, time, motion, phase, weights):
+        self.time, self.motion, self.phase, self.weights = time, motion, phase, weights
+        self.separation = None
+
+
+@numba.njit(cache=True, nogil=True)
+def _plan_state(weights, n_joints, centers, h, z, rate, v_lim, a_lim, j_lim,
+                displacement):  # pragma: no cover - compiled
+    """``(state, (v_cap, a_z, j_z, path_speed))`` of the weights (D*N,) at phase ``z``:
+    ``state[k] = W phi^(k)(z)`` and the caps of :func:`_phase_caps` for ``|q'|``, ``|q''|``;
+    ``path_speed = max(displacement @ |q'|)``."""
+    wm = weights.reshape(n_joints, centers.shape[0])
+    state = np.empty((3, n_joints))
+    joint_state_at(wm, centers, h, z, state)
+    dq, ddq = np.abs(state[1]), np.abs(state[2])
+    v_cap, a_z, j_z = _phase_caps(dq, ddq, rate, v_lim, a_lim, j_lim)
+    return state, (v_cap, a_z, j_z, np.max(displacement @ dq))
 
 
 @numba.njit(cache=True, nogil=True)

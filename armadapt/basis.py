@@ -79,7 +79,7 @@ class RBFBasis:
         phase ``z``, in one compiled call (a control loop's per-cycle evaluation)."""
         wm = np.ascontiguousarray(weight_matrix, dtype=float)
         out = np.empty((3, wm.shape[0])) if out is None else out
-        _joint_state(wm, self.centers, float(self.width), float(z), out)
+        joint_state_at(wm, self.centers, float(self.width), float(z), out)
         return out
 
     def derivative_bound(self, order: int) -> np.ndarray:
@@ -183,7 +183,7 @@ def _rbf_all(z, centers, h, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _joint_state(wm, centers, h, z, out):  # pragma: no cover - compiled
+def joint_state_at(wm, centers, h, z, out):  # pragma: no cover - compiled
     """``out[k] = wm @ phi^(k)(z)`` for k = 0, 1, 2 at one phase."""
     basis = np.empty((3, 1, centers.shape[0]))
     _rbf_all(np.array([z]), centers, h, basis)

@@ -38,10 +38,11 @@ class ReplanRequest:
     nominal: float
     weights: np.ndarray
     goal: np.ndarray
-    forecast: ForecastState
+    forecast: ForecastState | None  # None: the worker makes it from its own predictor
     horizon: float
     forecast_dt: float
     n_particles: int
+    observed: int = -1  # with forecast None: the marker samples (counted from the start) to forecast from
 
 
 @dataclass(frozen=True, eq=False)

@@ -3,10 +3,12 @@
 A Python thread does not take replanning off the control loop: it shares the GIL, and
 a replan holds it for milliseconds at a time. :class:`ProcessWorker` runs a
 :class:`~armadapt.replan.Replanner` in its own process (started with "spawn", so it
-inherits no threads or locks), fed through a pipe: the control loop sends immutable
-:class:`~armadapt.replan.ReplanRequest` snapshots (a few kB) and polls for results
-without waiting; the newest request wins when the worker falls behind. The worker is
-watched: :meth:`health` says whether it is alive, whether its last answer was an error,
+inherits no threads or locks). Requests and results go through two shared-memory
+mailboxes (:class:`~armadapt.mailbox.Mailbox`), so the control loop makes no system
+call to hand off a request or to pick up a result: it publishes an immutable
+:class:`~armadapt.replan.ReplanRequest` snapshot (a few kB) and looks for the answer
+without waiting; the newest request wins when the worker falls behind. A pipe carries
+only the start-up handshake, stop and the test hook. The worker is watched: :meth:`health` says whether it is alive, whether its last answer was an error,
 and whether an answer is late. :meth:`close` stops it (politely, then by force), is
 idempotent, and leaves no process behind.
 
@@ -16,18 +18,26 @@ caller: what simulations and tests use, deterministic by construction.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing as mp
 import os
+import pickle
 import time
 import traceback
 from dataclasses import dataclass
 
 from .errors import ArmadaptError
+from .mailbox import Mailbox, SampleRing
+from .wire import decode_reply, decode_request, encode_error, encode_request, encode_result
 
 log = logging.getLogger(__name__)
 
 START_TIMEOUT = 120.0  # s for a worker to build its robot and deformers
+POLL_INTERVAL = 2e-4  # s between the worker's looks at its request mailbox
+REQUEST_CAPACITY = 1 << 20  # bytes: a request is a few kB (more with many learned goals)
+SAMPLE_RING = 1 << 14  # marker samples the worker may fall behind (164 s at 100 Hz)
+REPLY_CAPACITY = 1 << 20  # bytes: weights, a rate schedule, an error message
 
 
 @dataclass(frozen=True)
@@ -62,6 +72,9 @@ class InlineWorker:
             self._results = {request.id: Failure(request.id, f"{type(exc).__name__}: {exc}")}
             self._failed = f"{type(exc).__name__}: {exc}"
 
+    def poll(self) -> None:
+        return None
+
     def take(self, request_id: int, block: bool = False, timeout: float = 0.0):
         return self._results.pop(request_id, None)
 
@@ -73,18 +86,36 @@ class InlineWorker:
 
 
 class ProcessWorker:
-    """A :class:`~armadapt.replan.Replanner` in its own process (module docstring)."""
+    """A :class:`~armadapt.replan.Replanner` in its own process (module docstring).
 
-    def __init__(self, replanner_args: dict, start_timeout: float = START_TIMEOUT):
+    ``result_capacity``: bytes a pickled forecast may take in its shared-memory mailbox.
+    """
+
+    def __init__(self, replanner_args: dict, start_timeout: float = START_TIMEOUT,
+                 result_capacity: int = 1 << 22, predictor=None):
         ctx = mp.get_context("spawn")
-        self._conn, child = ctx.Pipe(duplex=True)
-        self.process = ctx.Process(target=_serve, args=(child, replanner_args), name="armadapt-replan", daemon=True)
-        self.process.start()
+        self._closed = True  # until everything below exists
+        self._samples = SampleRing.create(SAMPLE_RING) if predictor is not None else None
+        self._requests = Mailbox.create(REQUEST_CAPACITY)
+        self._replies = Mailbox.create(REPLY_CAPACITY)
+        self._forecasts = Mailbox.create(int(result_capacity))
+        self._prediction = None
+        try:
+            self._conn, child = ctx.Pipe(duplex=True)
+            boxes = (self._requests.name, self._replies.name, self._forecasts.name,
+                     None if self._samples is None else self._samples.name)
+            self.process = ctx.Process(target=_serve, args=(child, replanner_args, predictor, boxes),
+                                       name="armadapt-replan", daemon=True)
+            self.process.start()
+        except BaseException:
+            self._close_boxes()
+            raise
         child.close()
+        self._closed = False
         self._results: dict[int, object] = {}
         self._failed: str | None = None
         self._waiting_since: float | None = None  # when the oldest unanswered request was sent
-        self._closed = False
+        self._last_id = -1
         deadline = time.perf_counter() + start_timeout
         while not self._conn.poll(0.05):
             if not self.process.is_alive():
@@ -108,52 +139,78 @@ class ProcessWorker:
         except (EOFError, OSError) as exc:
             return "dead", f"{type(exc).__name__}"
 
+    def observe(self, t: float, p) -> None:
+        """Pass a marker sample on to the worker's predictor (a few stores, no system call)."""
+        if not self._closed and self._samples is not None:
+            self._samples.append(t, p)
+
+    @property
+    def observed(self) -> int:
+        """Marker samples passed on so far (a request's forecast is made from these)."""
+        return -1 if self._samples is None else self._samples.written
+
+    def learned_predictor(self, timeout: float = 5.0):
+        """The worker's predictor, with all it has learned (None if the worker cannot say)."""
+        if self._closed or self._samples is None or not self.process.is_alive():
+            return None
+        try:
+            self._conn.send(("predictor", None))
+            if not self._conn.poll(timeout):
+                return None
+            kind, payload = self._recv()
+        except (BrokenPipeError, OSError):
+            return None
+        return pickle.loads(payload) if kind == "predictor" else None
+
     def submit(self, request, now: float = 0.0) -> None:
-        """Send ``request`` (never blocks for long: the pipe takes a few kB at once)."""
+        """Publish ``request`` in the request mailbox (no system call; replaces a request
+        the worker has not picked up yet)."""
         if self._closed:
             return
-        try:
-            self._conn.send(("plan", request))
-            if self._waiting_since is None:
-                self._waiting_since = now
-        except (BrokenPipeError, OSError):
-            self._failed = "the worker is gone"
+        self._requests.put(encode_request(request))
+        if self._waiting_since is None:
+            self._waiting_since = now
 
     def _drain(self) -> None:
-        while not self._closed and self._conn.poll():
-            kind, payload = self._recv()
-            if kind == "result":
-                self._results[payload.request_id] = payload
-                self._failed = None
-                self._waiting_since = None  # answered (the newest request wins: older ones are moot)
-            elif kind == "error":
-                self._results[payload.request_id] = payload
-                self._failed = payload.message
-                self._waiting_since = None
-            else:  # the pipe broke: the process is gone
-                self._failed = f"the worker is gone ({payload})"
-                break
-        if len(self._results) > 8:  # answers nobody took (late ones): keep the newest few
-            for key in sorted(self._results)[:-8]:
-                del self._results[key]
+        """Take the newest answer from the reply mailbox, if a new one has come."""
+        if self._closed:
+            return
+        payload = self._replies.get()
+        if payload is None:
+            return
+        kind, answer = decode_reply(payload)
+        self._results = {answer.request_id: answer}  # the newest wins: older answers are moot
+        self._failed = answer.message if kind == "error" else None
+        self._waiting_since = None
+
+    def latest_prediction(self):
+        """The forecast of the newest answer (None before the first): results come without
+        theirs, which has a mailbox of its own that only this call reads (off the cycle)."""
+        if not self._closed:
+            payload = self._forecasts.get()
+            if payload is not None:
+                self._prediction = pickle.loads(payload)
+        return self._prediction
+
+    def poll(self) -> None:
+        """Pick up an answer that has come (a look at the mailbox's header when none has):
+        a control loop calls this every cycle, so that decoding an answer happens in the
+        cycle it arrives, not in the cycle that takes it over."""
+        self._drain()
 
     def take(self, request_id: int, block: bool = False, timeout: float = 0.0):
         """The result (or :class:`Failure`) of ``request_id`` if it has come; with ``block``,
-        waiting at most ``timeout`` s for it (never forever)."""
+        waiting at most ``timeout`` s for it (never forever). Its ``prediction`` is None:
+        see :meth:`latest_prediction`."""
         self._drain()
         if block and request_id not in self._results and not self._closed:
             deadline = time.perf_counter() + timeout
-            while request_id not in self._results and self.process.is_alive():
-                left = deadline - time.perf_counter()
-                if left <= 0 or not self._conn.poll(min(left, 0.05)):
-                    if left <= 0:
-                        break
-                    continue
+            while request_id not in self._results and self.process.is_alive() and time.perf_counter() < deadline:
+                time.sleep(POLL_INTERVAL)
                 self._drain()
         return self._results.pop(request_id, None)
 
     def health(self, now: float, late_after: float) -> Health:
-        self._drain()
         alive = not self._closed and self.process.is_alive()
         late = self._waiting_since is not None and now - self._waiting_since > late_after
         return Health(alive, self._failed, late)
@@ -162,9 +219,12 @@ class ProcessWorker:
         """Test hook: make the worker ``"raise"`` on every request from now on, or ``"hang"``
         or ``"die"`` on the next one; ``None`` clears a fault."""
         self._conn.send(("fault", fault))
+        if not self._conn.poll(START_TIMEOUT):  # applied before the next request is read
+            raise ArmadaptError("the replanning worker did not acknowledge the injected fault")
+        self._recv()
 
     def close(self) -> None:
-        """Stop the worker process (idempotent; never leaves it running)."""
+        """Stop the worker process (idempotent; never leaves it or its shared memory behind)."""
         if self._closed:
             return
         self._closed = True
@@ -180,6 +240,12 @@ class ProcessWorker:
             self.process.kill()
             self.process.join(timeout=2.0)
         self._conn.close()
+        self._close_boxes()
+
+    def _close_boxes(self) -> None:
+        for box in (self._requests, self._replies, self._forecasts, self._samples):
+            if box is not None:
+                box.close()
 
     def __del__(self):  # a worker nobody closed still goes away with its adapter
         try:
@@ -188,40 +254,69 @@ class ProcessWorker:
             pass
 
 
-def _serve(conn, replanner_args: dict) -> None:  # pragma: no cover - runs in the worker process
-    """The worker process: build the replanner, then answer requests (newest first)."""
+def _serve(conn, replanner_args: dict, predictor, boxes: tuple) -> None:  # pragma: no cover
+    """The worker process: build the replanner, then answer the newest request, polling
+    the request mailbox every ``POLL_INTERVAL`` s and the pipe for stop, the learned
+    predictor and test faults. With a ``predictor`` it learns from the samples in the
+    ring and makes the forecast snapshot of each request that comes without one."""
     from .replan import Replanner
 
     try:
+        requests, replies, forecasts = (Mailbox.attach(name) for name in boxes[:3])
+        samples = SampleRing.attach(boxes[3]) if boxes[3] is not None else None
         replanner = Replanner(**replanner_args)
     except Exception as exc:
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", os.getpid()))
     fault = None
-    while True:
-        try:
-            kind, payload = conn.recv()
-            while kind == "plan" and conn.poll():  # fallen behind: the newest request wins
-                newer = conn.recv()
-                if newer[0] != "plan":
-                    kind, payload = newer
-                    break
-                payload = newer[1]
-        except (EOFError, OSError):
-            return
-        if kind == "stop":
-            return
-        if kind == "fault":
-            fault = payload
-            continue
-        if fault == "die":
-            os._exit(3)
-        if fault == "hang":
-            time.sleep(3600.0)
-        try:
-            if fault == "raise":  # from now on, every request
-                raise RuntimeError("injected fault")
-            conn.send(("result", replanner.run(payload)))
-        except Exception as exc:
-            conn.send(("error", Failure(payload.id, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")))
+    try:
+        while True:
+            try:
+                while conn.poll():
+                    kind, payload = conn.recv()
+                    if kind == "stop":
+                        return
+                    if kind == "predictor":
+                        _learn(predictor, samples)  # everything sent before the question
+                        conn.send(("predictor", pickle.dumps(predictor, protocol=pickle.HIGHEST_PROTOCOL)))
+                        continue
+                    fault = payload
+                    conn.send(("ok", None))
+            except (EOFError, OSError):
+                return  # the control process is gone
+            message = requests.get()
+            if message is None:
+                time.sleep(POLL_INTERVAL)
+                continue
+            request = decode_request(message)
+            if fault == "die":
+                os._exit(3)
+            if fault == "hang":
+                time.sleep(3600.0)
+            try:
+                if fault == "raise":  # from now on, every request
+                    raise RuntimeError("injected fault")
+                if request.forecast is None:  # from exactly the samples the control loop had then
+                    _learn(predictor, samples, request.observed)
+                    request = dataclasses.replace(request, forecast=predictor.forecast_state())
+                result = replanner.run(request)
+                forecasts.put(pickle.dumps(result.prediction, protocol=pickle.HIGHEST_PROTOCOL))
+                replies.put(encode_result(result))  # the control loop's share: no forecast
+            except Exception as exc:
+                failure = Failure(request.id, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
+                replies.put(encode_error(failure))
+    finally:
+        for box in (requests, replies, forecasts, samples):
+            if box is not None:
+                box.close()
+
+
+def _learn(predictor, samples: SampleRing, upto: int | None = None) -> None:  # pragma: no cover - worker
+    """Feed the predictor the samples that came since the last look (before ``upto``)."""
+    rows, lost = samples.take(upto)
+    if lost:
+        log.warning("the replanning worker fell %d marker samples behind; they were not learned from", lost)
+    for t, x, y, z in rows:
+        if t > predictor.last_time:
+            predictor.observe(t, (x, y, z))

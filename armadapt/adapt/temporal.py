@@ -42,7 +42,6 @@ goes on ("escaping").
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
 
@@ -163,7 +162,7 @@ class RateSchedule:
     """
 
     profile: Deceleration | Acceleration | None
-    table: tuple | None
+    table: tuple[np.ndarray, np.ndarray] | None  # (phases, rates), increasing phases
     rate: float
     max_rate: float
     status: str
@@ -186,13 +185,7 @@ class RateSchedule:
             share = 1.0 / (1.0 + profile.eps_start * math.exp(-x)) if x > -700.0 else 0.0
             return max(profile.r0 * (share - profile.eps_stop) / profile._norm, 0.0)
         zs, rs = self.table
-        k = bisect.bisect_right(zs, phase)
-        if k <= 0:
-            return rs[0]
-        if k >= len(zs):
-            return self.max_rate
-        a = (phase - zs[k - 1]) / max(zs[k] - zs[k - 1], 1e-15)
-        return rs[k - 1] + a * (rs[k] - rs[k - 1])
+        return float(np.interp(phase, zs, rs, right=self.max_rate))
 
     def rate_at(self, phase: float, time: float) -> float:
         """Phase velocity (1/s) at ``phase`` and ``time``: a slow-down is indexed by phase,
@@ -251,7 +244,7 @@ class TemporalScaler:
         self.time = float(time)
         self.status = "cruise" if self.rate >= self.max_rate else ("stopped" if self.rate == 0 else "resuming")
         self._profile: Deceleration | Acceleration | None = None
-        self._table: tuple[list[float], list[float]] | None = None
+        self._table: tuple[np.ndarray, np.ndarray] | None = None
         self._clear_since: float | None = None  # when the path was first seen clear by the band
         self.last_plan = TemporalPlan(self.status, None, None, 0.0)
 
@@ -437,7 +430,8 @@ class TemporalScaler:
             t = self.time + np.linspace(0.0, 8.0 / max(profile.m_t, 1e-3), 256)
             r = profile.rate(t)
             z = self.phase + np.concatenate([[0.0], np.cumsum(0.5 * (r[1:] + r[:-1]) * np.diff(t))])
-            self._table = (z.tolist(), r.tolist())
+            z.flags.writeable = r.flags.writeable = False  # shared by the schedules handed out
+            self._table = (z, r)
 
     # ------------------------------------------------------------ motion
     def schedule(self) -> RateSchedule:

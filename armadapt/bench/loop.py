@@ -28,8 +28,12 @@ from .harness import Section, Timing, fmt_time
 
 
 def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate: float = 100.0,
-                 collect: bool = False, seed: int = 0) -> dict:
-    """Run the loop in real time; returns step times (s), commands' status reasons, replans."""
+                 collect: bool = False, seed: int = 0, wait: str = "spin", null: bool = False) -> dict:
+    """Run the loop in real time; returns step times (s), commands' status reasons, replans.
+
+    ``wait``: "spin" busy-waits for each cycle's start (a control thread with a core of
+    its own); "sleep" sleeps until 0.2 ms before it (the core idles between cycles).
+    ``null``: time an empty call instead of the step (what the machine itself adds)."""
     scene = Scene.load("pick_place")
     robot = Robot.load(scene.robot)
     predictor = HumanPredictor.from_dict(learn_human(scene, seed).to_dict())
@@ -52,11 +56,15 @@ def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate:
             start = time.perf_counter()
             for k in range(n):
                 due = start + k * period
-                while time.perf_counter() < due - 2e-4:
+                while wait == "sleep" and time.perf_counter() < due - 2e-4:
                     time.sleep(5e-5)
                 while time.perf_counter() < due:
                     pass
                 tick = time.perf_counter()
+                if null:
+                    _nothing(t0 + k * period, hands[k])
+                    steps[k] = time.perf_counter() - tick
+                    continue
                 cmd = adapter.step(t0 + k * period, hands[k])
                 steps[k] = time.perf_counter() - tick
                 reasons |= cmd.status.reasons
@@ -65,6 +73,10 @@ def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate:
             gc.unfreeze()
         replans = len(adapter.replan_times)
     return {"steps": steps, "reasons": reasons, "replans": replans, "period": period}
+
+
+def _nothing(t, hand) -> None:
+    return None
 
 
 def _row(sec: Section, label: str, out: dict, target: bool) -> None:
@@ -86,5 +98,8 @@ def run(quick: bool = False) -> Section:
     seconds = 4.0 if quick else 30.0
     _row(sec, "1 kHz", control_loop(1000.0, seconds), True)
     _row(sec, "100 Hz", control_loop(100.0, seconds), True)
+    _row(sec, "1 kHz, sleeping between cycles", control_loop(1000.0, seconds, wait="sleep"), False)
     _row(sec, "1 kHz, garbage collector on", control_loop(1000.0, seconds, collect=True), False)
+    _row(sec, "1 kHz, an empty call instead of step (the machine's own jitter)",
+         control_loop(1000.0, seconds, null=True), False)
     return sec

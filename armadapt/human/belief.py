@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 
@@ -139,24 +140,49 @@ class BeliefTracker:
         ``spread`` (K,) or scalar: each goal's spatial spread (m)."""
         if len(goals) == 0 or dt <= 0:
             return
-        step = speed * dt
-        to_goal = goals - previous
-        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", to_goal, to_goal)), 1e-9)
-        scale = np.minimum(step / dist, 1.0)
-        expected = previous + to_goal * scale[:, None]
-        err = current - expected
-        sigma2 = step * step * (self.sigma_rel**2 + (spread / dist) ** 2) + self.sigma_abs**2
-        # no normalising constant: -3/2 log sigma_k^2 would favour goals for being far
-        # away (small sigma_k), not for agreeing with the motion
-        log_lik = -0.5 * np.einsum("ij,ij->i", err, err) / sigma2
-        post = self.log_belief + log_lik
-        post -= logsumexp(post)
-        floor = math.log(self.floor)
-        if post.min() < floor:
-            post = np.maximum(post, floor)
-            post -= logsumexp(post)
-        self.log_belief = post
+        spread = np.broadcast_to(np.asarray(spread, dtype=float), (len(goals),))
+        self.log_belief = _bayes_step(self.log_belief, np.asarray(goals, dtype=float),
+                                      np.asarray(previous, dtype=float), np.asarray(current, dtype=float),
+                                      float(speed) * float(dt), spread, self.sigma_rel, self.sigma_abs,
+                                      math.log(self.floor))
 
     def _floored(self, p: np.ndarray) -> np.ndarray:
         p = np.maximum(p, self.floor)
         return p / p.sum()
+
+
+@numba.njit(cache=True, nogil=True)
+def _bayes_step(log_belief, goals, previous, current, step, spread, sigma_rel, sigma_abs,
+                log_floor):  # pragma: no cover - compiled
+    """Equations (13)-(14) for one step of length ``step`` (m): goal k expects the hand at
+    ``previous + min(step / d_k, 1) (g_k - previous)``; the error to ``current`` is scored
+    by ``N(0, sigma_k^2)`` with ``sigma_k^2 = step^2 (sigma_rel^2 + (spread_k / d_k)^2) +
+    sigma_abs^2``. No normalising constant: ``-3/2 log sigma_k^2`` would favour goals for
+    being far away, not for agreeing with the motion. Floored at ``log_floor``, normalised."""
+    k = goals.shape[0]
+    post = np.empty(k)
+    for i in range(k):
+        d2, e2 = 0.0, 0.0
+        for c in range(3):
+            d2 += (goals[i, c] - previous[c]) ** 2
+        dist = max(math.sqrt(d2), 1e-9)
+        scale = min(step / dist, 1.0)
+        for c in range(3):
+            e = current[c] - (previous[c] + (goals[i, c] - previous[c]) * scale)
+            e2 += e * e
+        sigma2 = step * step * (sigma_rel * sigma_rel + (spread[i] / dist) ** 2) + sigma_abs * sigma_abs
+        post[i] = log_belief[i] - 0.5 * e2 / sigma2
+    post = _normalised(post)
+    if post.min() < log_floor:
+        post = _normalised(np.maximum(post, log_floor))
+    return post
+
+
+@numba.njit(cache=True, nogil=True)
+def _normalised(log_p):  # pragma: no cover - compiled
+    """``log_p - logsumexp(log_p)``."""
+    top = log_p.max()
+    total = 0.0
+    for value in log_p:
+        total += math.exp(value - top)
+    return log_p - (top + math.log(total))

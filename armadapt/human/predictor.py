@@ -75,6 +75,18 @@ class HumanPredictor:
         return self.goal_tracker.gmm.means
 
     @property
+    def last_time(self) -> float:
+        """Time of the last observation (s; -inf before any)."""
+        return self._last_t
+
+    def update_from(self, other: HumanPredictor) -> None:
+        """Take over everything ``other`` has learned and its filter state (how a threaded
+        adapter brings its caller's predictor up to date from its worker's copy)."""
+        if not isinstance(other, HumanPredictor):
+            raise InputError(f"update_from needs a HumanPredictor, got {type(other).__name__}")
+        self.__dict__.update(other.__dict__)
+
+    @property
     def goal_ids(self) -> list[int]:
         return list(self._ids)
 
@@ -158,6 +170,25 @@ class HumanPredictor:
         comps = self.goal_tracker.gmm.components
         self._goal_means = self.goal_tracker.gmm.means
         self._spread = np.array([max(math.sqrt(np.trace(c.cov) / 3.0), 0.01) for c in comps])
+        self._forecast_goals = None  # recomputed on the next forecast (goals change only on a departure)
+
+    def _goal_snapshot(self) -> tuple:
+        """(goals, Cholesky factors, mean dwells, next-goal CDFs) for the forecast; they
+        change only when the hand leaves a goal, so they are computed once per change."""
+        if self._forecast_goals is None:
+            gmm, par = self.goal_tracker.gmm, self.params
+            chol = np.array([np.linalg.cholesky(c.cov) for c in gmm.components])
+            dwell = np.array([c.dwell_mean if c.dwell_mean is not None else par.default_dwell
+                              for c in gmm.components])
+            next_cdf = np.empty((len(self._ids), len(self._ids)))
+            for i, gid in enumerate(self._ids):
+                next_cdf[i] = np.cumsum(self.transitions.prior(self._past_with(gid), self._ids))
+            next_cdf[:, -1] = 1.0
+            goals = gmm.means
+            for a in (goals, chol, dwell, next_cdf):
+                a.flags.writeable = False  # shared by every snapshot until the next change
+            self._forecast_goals = (goals, chol, dwell, next_cdf)
+        return self._forecast_goals
 
     # ---------------------------------------------------------------- predict
     def predict(self, horizon: float = 1.0, dt: float = 0.05, n_particles: int = 50, rng=None) -> Prediction:
@@ -182,14 +213,7 @@ class HumanPredictor:
             empty = np.zeros((0, 3))
             return ForecastState(t0, p0, v0, radius, empty, np.zeros((0, 3, 3)), np.zeros(0), np.zeros((0, 0)),
                                  np.zeros(0), None, 0.0, **common)
-        gmm = self.goal_tracker.gmm
-        goals = gmm.means
-        chol = np.array([np.linalg.cholesky(c.cov) for c in gmm.components])
-        dwell = np.array([c.dwell_mean if c.dwell_mean is not None else par.default_dwell for c in gmm.components])
-        next_cdf = np.empty((len(self._ids), len(self._ids)))
-        for i, gid in enumerate(self._ids):
-            next_cdf[i] = np.cumsum(self.transitions.prior(self._past_with(gid), self._ids))
-        next_cdf[:, -1] = 1.0
+        goals, chol, dwell, next_cdf = self._goal_snapshot()
         resting, elapsed = None, 0.0
         if self.resting_goal in self._ids and not self.moving:
             resting = self._ids.index(self.resting_goal)
@@ -268,6 +292,7 @@ class _ReachTiming:
         self.info = np.eye(2) * strength  # information matrix of (a, b)
         self.vec = self.info @ np.array([a, b])
         self.n = 0
+        self._solved: np.ndarray | None = None
 
     def add(self, distance: float, duration: float) -> None:
         if not (0.05 < distance < 2.0 and 0.1 < duration < 5.0):
@@ -276,10 +301,14 @@ class _ReachTiming:
         self.info += np.outer(x, x)
         self.vec += x * duration
         self.n += 1
+        self._solved = None
 
     @property
     def coefficients(self) -> np.ndarray:
-        return np.linalg.solve(self.info, self.vec)
+        """(a, b) solving ``info (a, b) = vec`` (cached until the next reach is added)."""
+        if self._solved is None:
+            self._solved = np.linalg.solve(self.info, self.vec)
+        return self._solved
 
     def duration(self, distance: float) -> float:
         a, b = self.coefficients
@@ -294,6 +323,7 @@ class _ReachTiming:
         out.info = np.array(doc["info"], dtype=float)
         out.vec = np.array(doc["vec"], dtype=float)
         out.n = int(doc["n"])
+        out._solved = None
         return out
 
 
