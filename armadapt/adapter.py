@@ -56,10 +56,12 @@ import ruckig
 from .adapt.ssm import SpeedSeparationMonitor
 from .basis import joint_state_at
 from .errors import InputError
+from .human.kalman import HandFilter
 from .output import JerkLimitedOutput
 from .promp import ProMP
 from .replan import Replanner, ReplanRequest, ReplanResult
 from .status import Reason, Status, Word
+from .wire import decode_reply, encode_result
 from .worker import Failure, InlineWorker, ProcessWorker
 
 MODES = ("none", "spatial", "temporal", "hybrid")
@@ -193,6 +195,18 @@ class Adapter:
         self._going_on = False
         self._now: _PlanNow | None = None
         self._closed = False
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the compiled per-cycle kernels and the result decoding once now, so that
+        the first control cycles do not pay for loading them (milliseconds each)."""
+        promp = self.motions[0]
+        now = _plan_state(self.weights, promp.n_joints, promp.basis.centers, float(promp.basis.width), 0.5, 0.1,
+                          self._v_lim, self._a_lim, self._j_lim, self._displacement)
+        self.robot.capsule_clearance.point_distance(now[0][0], np.zeros(3))
+        HandFilter().update(0.0, np.zeros(3))
+        if isinstance(self._worker, ProcessWorker):
+            decode_reply(encode_result(ReplanResult(0, 0, self.weights, "clear", 0.0, None, None, 0.0)))
 
     @property
     def last_prediction(self):

@@ -170,3 +170,19 @@ class JerkLimitedOutput:
             np.clip(state, self._limit_lo, self._limit_hi, out=state)
             corrected = True
         return Output(state[:n], state[n:2 * n], state[2 * n:], corrected=corrected)
+
+
+def limit_ratios(robot, q, dt: float) -> dict[str, float]:
+    """How close a command stream came to the robot's limits, as a controller that checks
+    finite differences sees it: the largest ``|dq/dt|``, ``|d2q/dt2|`` and ``|d3q/dt3|`` of
+    the positions ``q`` (T, D) sent every ``dt`` s, each over its joint's limit (at most 1
+    is what a real arm accepts); 0 for a stream too short to tell."""
+    q = np.asarray(q, dtype=float)
+    out = {}
+    limits = (("velocity", robot.velocity_limit), ("acceleration", robot.acceleration_limit),
+              ("jerk", robot.jerk_limit))
+    d = q
+    for name, limit in limits:
+        d = np.diff(d, axis=0) / dt
+        out[name] = float(np.max(np.abs(d) / np.asarray(limit, dtype=float))) if len(d) else 0.0
+    return out

@@ -1,51 +1,76 @@
-"""What the human side hands the robot side: a particle forecast of the hand.
+"""What the human side hands the robot side: a particle forecast of the person's arm.
 
 A :class:`Prediction` made at time ``t0`` (the last observation, on the clock of
 ``HumanPredictor.observe``) holds ``S`` future times ``times[s] = t0 + (s + 1) dt`` and
-``M`` particles per time, ``points`` (S, M, 3) in metres in the world frame. Each
-particle stands for a sphere of ``radius`` (hand size plus tracking uncertainty).
-Anyone may build one by hand, e.g. :meth:`Prediction.static` for an obstacle that
-does not move.
+``M`` particles per time. Each particle is a chain of ``P`` spheres along the arm,
+``points`` (S, M, P, 3) in metres in the world frame with radii ``radii`` (P,): the hand
+first (part 0), then spheres along the forearm and the upper arm, covering the limb
+capsules (a capsule of radius r is inside spheres of radius ``sqrt(r^2 + (d/2)^2)``
+spaced d apart on its axis). ``parts`` names them. A hand-only forecast is P = 1 and
+may be built as before from (S, M, 3) points and one radius. Anyone may build one by
+hand, e.g. :meth:`Prediction.static` for an obstacle that does not move.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import InputError
 
 
-@dataclass(frozen=True, eq=False)
 class Prediction:
-    """A forecast of the hand: ``points[s, m]`` is particle m at ``times[s]`` (s, m, 3)."""
+    """A forecast: ``points[s, m, p]`` is sphere p of particle m at ``times[s]``.
 
-    t0: float
-    times: np.ndarray
-    points: np.ndarray
-    radius: float
+    ``Prediction(t0, times, points, radius)`` with ``points`` (S, M, 3) (or (S, 3)) and
+    one ``radius`` is the hand alone; ``points`` (S, M, P, 3) takes ``radius`` as one
+    radius for every sphere or as (P,) radii. Immutable (read-only arrays).
+    """
 
-    def __post_init__(self):
-        times = np.array(self.times, dtype=float).reshape(-1)
-        points = np.array(self.points, dtype=float)
+    __slots__ = ("t0", "times", "points", "radii", "parts")
+
+    def __init__(self, t0: float, times, points, radius, parts: tuple[str, ...] | None = None):
+        times = np.array(times, dtype=float).reshape(-1)
+        points = np.array(points, dtype=float)
         if points.ndim == 2 and points.shape[1] == 3:
-            points = points[:, None, :]
-        if points.ndim != 3 or points.shape[0] != len(times) or points.shape[2] != 3:
-            raise InputError(f"prediction points must have shape ({len(times)}, M, 3), got {np.shape(self.points)}")
-        if not (np.isfinite(self.t0) and np.all(np.isfinite(times)) and np.all(np.isfinite(points))):
+            points = points[:, None, None, :]
+        elif points.ndim == 3 and points.shape[2] == 3:
+            points = points[:, :, None, :]
+        if points.ndim != 4 or points.shape[0] != len(times) or points.shape[3] != 3:
+            raise InputError(f"prediction points must have shape ({len(times)}, M, 3) or ({len(times)}, M, P, 3), "
+                             f"got {np.shape(points)}")
+        n_parts = points.shape[2]
+        try:
+            radii = np.broadcast_to(np.asarray(radius, dtype=float), (n_parts,)).copy()
+        except ValueError:
+            raise InputError(f"prediction radius must be one number or one per sphere ({n_parts}), "
+                             f"got shape {np.shape(radius)}") from None
+        t0 = float(t0)
+        if not (np.isfinite(t0) and np.all(np.isfinite(times)) and np.all(np.isfinite(points))):
             raise InputError("prediction contains NaN or inf")
-        if len(times) and (times[0] <= self.t0 - 1e-12 or np.any(np.diff(times) <= 0)):
+        if len(times) and (times[0] <= t0 - 1e-12 or np.any(np.diff(times) <= 0)):
             raise InputError("prediction times must increase and come after t0")
-        if not (np.isfinite(self.radius) and self.radius >= 0):
-            raise InputError(f"prediction radius must be finite and >= 0, got {self.radius}")
-        times.setflags(write=False)
-        points.setflags(write=False)
-        object.__setattr__(self, "t0", float(self.t0))
-        object.__setattr__(self, "times", times)
-        object.__setattr__(self, "points", points)
-        object.__setattr__(self, "radius", float(self.radius))
+        if not (np.all(np.isfinite(radii)) and np.all(radii >= 0)):
+            raise InputError(f"prediction radii must be finite and >= 0, got {radii}")
+        parts = ("hand",) if parts is None and n_parts == 1 else parts
+        parts = tuple(f"sphere{p}" for p in range(n_parts)) if parts is None else tuple(str(p) for p in parts)
+        if len(parts) != n_parts:
+            raise InputError(f"prediction parts must name its {n_parts} spheres, got {len(parts)} names")
+        for a in (times, points, radii):
+            a.setflags(write=False)
+        for name, value in (("t0", t0), ("times", times), ("points", points), ("radii", radii), ("parts", parts)):
+            object.__setattr__(self, name, value)
 
+    def __setattr__(self, name, value):
+        raise AttributeError(f"a Prediction is immutable (tried to set {name!r})")
+
+    def __reduce__(self):
+        return (Prediction, (self.t0, self.times, self.points, self.radii, self.parts))
+
+    def __repr__(self) -> str:
+        return (f"Prediction(t0={self.t0}, {self.n_steps} steps x {self.n_particles} particles x "
+                f"{self.n_parts} spheres {self.parts})")
+
+    # ------------------------------------------------------------- shape
     @property
     def n_steps(self) -> int:
         return len(self.times)
@@ -55,21 +80,37 @@ class Prediction:
         return self.points.shape[1]
 
     @property
+    def n_parts(self) -> int:
+        return self.points.shape[2]
+
+    @property
+    def radius(self) -> float:
+        """The hand's radius (part 0), as in a hand-only forecast."""
+        return float(self.radii[0])
+
+    @property
+    def hand(self) -> np.ndarray:
+        """The hand's particles, (S, M, 3)."""
+        return self.points[:, :, 0, :]
+
+    @property
     def horizon(self) -> float:
         """Seconds from ``t0`` to the last forecast time (0 without steps)."""
         return float(self.times[-1] - self.t0) if len(self.times) else 0.0
 
     @classmethod
-    def static(cls, center, radius: float, t0: float = 0.0, horizon: float = 1.0, dt: float = 0.05) -> Prediction:
-        """A sphere (or several: ``center`` (M, 3)) that stays where it is."""
-        c = np.atleast_2d(np.asarray(center, dtype=float))
+    def static(cls, center, radius, t0: float = 0.0, horizon: float = 1.0, dt: float = 0.05) -> Prediction:
+        """Spheres that stay where they are: ``center`` (3,), (M, 3) particles or (M, P, 3)."""
+        c = np.asarray(center, dtype=float)
+        c = c.reshape(1, 1, 3) if c.ndim == 1 else (c[:, None, :] if c.ndim == 2 else c)
         n = max(int(round(horizon / dt)), 1)
         times = t0 + dt * np.arange(1, n + 1)
         return cls(t0, times, np.broadcast_to(c, (n, *c.shape)), radius)
 
+    # -------------------------------------------------------------- use
     def step_window(self, t_start: float, t_end: float) -> slice:
         """The steps whose sampling intervals ``[t_s - dt/2, t_s + dt/2]`` meet
-        ``[t_start, t_end]`` (the steps that describe the hand during that time); the
+        ``[t_start, t_end]`` (the steps that describe the person during that time); the
         first step also stands for the time from ``t0`` to it."""
         lo, hi = self.step_windows(np.array([t_start]), np.array([t_end]))
         return slice(int(lo[0]), int(hi[0]))
@@ -87,6 +128,21 @@ class Prediction:
         hi = np.minimum(np.searchsorted(lower, t_end, side="right"), n)
         return lo, np.maximum(hi, lo)
 
+    def spheres(self, steps=slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (n, 3) and radii (n,) of every sphere of every particle at ``steps``."""
+        pts = self.points[steps]
+        n = pts.shape[0] * pts.shape[1] if pts.ndim == 4 else pts.shape[0]
+        centres = pts.reshape(-1, 3)
+        return centres, np.tile(self.radii, n)
+
     def all_points(self) -> np.ndarray:
-        """Every particle at every time, (S * M, 3)."""
+        """Every sphere of every particle at every time, (S * M * P, 3)."""
         return self.points.reshape(-1, 3)
+
+    def all_radii(self) -> np.ndarray:
+        """The radius of each of :meth:`all_points`, (S * M * P,)."""
+        return np.tile(self.radii, self.n_steps * self.n_particles)
+
+    def mean_chain(self) -> np.ndarray:
+        """The particles' mean of each sphere at each time, (S, P, 3)."""
+        return self.points.mean(axis=1)

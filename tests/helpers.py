@@ -23,15 +23,16 @@ def smooth_demos(n_demos=10, n_samples=200, n_joints=3, seed=0):
 
 
 def hand_at(prediction, t):
-    """Particle positions (M, 3) at time ``t``, linearly between forecast steps."""
+    """Every sphere of every particle (M * P, 3) at time ``t``, linearly between forecast
+    steps (the hand alone for a hand-only forecast)."""
     times, pts = prediction.times, prediction.points
     if t <= times[0]:
-        return pts[0]
+        return pts[0].reshape(-1, 3)
     if t >= times[-1]:
-        return pts[-1]
+        return pts[-1].reshape(-1, 3)
     s = int(np.searchsorted(times, t)) - 1
     a = (t - times[s]) / (times[s + 1] - times[s])
-    return (1 - a) * pts[s] + a * pts[s + 1]
+    return ((1 - a) * pts[s] + a * pts[s + 1]).reshape(-1, 3)
 
 
 def dense_clearance(robot, promp, weights, phase, phase_rate, prediction, n=300):
@@ -43,7 +44,7 @@ def dense_clearance(robot, promp, weights, phase, phase_rate, prediction, n=300)
     keep = t <= prediction.times[-1]
     q = promp.trajectory(weights, z[keep])
     centres = np.array([hand_at(prediction, tt) for tt in t[keep]])
-    clr = robot.clearance_batch(q, centres, prediction.radius, activation=0.3)
+    clr = robot.clearance_batch(q, centres, np.tile(prediction.radii, prediction.n_particles), activation=0.3)
     return clr.per_configuration()
 
 

@@ -203,3 +203,17 @@ def test_the_status_prints_as_before_and_reads_as_fields(panda, motions):
     assert isinstance(cmd.status, str) and cmd.status.startswith("stopped")
     assert cmd.status == "stopped; hand lost" and cmd.status.word is Word.STOPPED
     assert cmd.status.reasons == Reason.HAND_LOST
+
+
+def test_limit_ratios_are_the_closed_form_ones_of_a_sinusoid(panda):
+    """q = A sin(w t): peak velocity A w, acceleration A w^2, jerk A w^3 (to O(w dt))."""
+    from armadapt.output import limit_ratios
+
+    dt, w = 1e-3, 3.0
+    amplitude = 0.1 + 0.05 * np.arange(panda.nq)
+    t = np.arange(0.0, 2 * np.pi / w, dt)
+    ratios = limit_ratios(panda, np.sin(w * t)[:, None] * amplitude, dt)
+    assert ratios["velocity"] == pytest.approx(np.max(amplitude * w / panda.velocity_limit), rel=1e-3)
+    assert ratios["acceleration"] == pytest.approx(np.max(amplitude * w**2 / panda.acceleration_limit), rel=1e-2)
+    assert ratios["jerk"] == pytest.approx(np.max(amplitude * w**3 / panda.jerk_limit), rel=1e-2)
+    assert limit_ratios(panda, np.zeros((1, panda.nq)), dt) == {"velocity": 0.0, "acceleration": 0.0, "jerk": 0.0}

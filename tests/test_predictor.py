@@ -78,14 +78,14 @@ def test_intention_before_40_percent_of_each_reach(scored):
 
 def test_forecast_is_calibrated_and_sharp(scored):
     *_, forecasts = scored
-    covered = [np.min(np.linalg.norm(p.points[-1] - y, axis=1)) <= p.radius for p, y in forecasts]
-    scores = [energy_score(p.points[-1], y) for p, y in forecasts]
+    covered = [np.min(np.linalg.norm(p.hand[-1] - y, axis=1)) <= p.radius for p, y in forecasts]
+    scores = [energy_score(p.hand[-1], y) for p, y in forecasts]
     assert np.mean(covered) >= 0.9
     assert np.mean(scores) <= 0.08
     # a fan of particles toward every goal covers everything but is not sharp
     fan = []
     for p, y in forecasts[::5]:
-        start = p.points[0].mean(axis=0)
+        start = p.hand[0].mean(axis=0)
         pts = np.array([start + a * (g - start) for g in np.array(list(GOALS.values())) for a in np.linspace(0, 1, 13)])
         fan.append(energy_score(pts, y))
     assert np.mean(fan) > 0.09 > np.mean(scores)
@@ -96,16 +96,16 @@ def test_prediction_shapes_and_clock():
     pred = aa.HumanPredictor()
     feed(pred, human, 0.5)
     p = pred.predict(horizon=1.0, dt=0.05, n_particles=30, rng=1)
-    assert p.points.shape == (20, 30, 3)
+    assert p.hand.shape == (20, 30, 3)
     assert p.t0 == pred._last_t and np.allclose(p.times, p.t0 + 0.05 * np.arange(1, 21))
     assert pred.goals.shape == (0, 3) and pred.belief.shape == (0,)
     # no goal yet: particles follow the filtered velocity and spread out with time
-    spread = p.points.std(axis=1).mean(axis=1)
+    spread = p.hand.std(axis=1).mean(axis=1)
     assert spread[-1] > 3 * spread[0]
     many = pred.predict(horizon=1.0, dt=0.05, n_particles=2000, rng=2)
     lag = many.t0 - pred.filter.time
     expected = pred.filter.position + pred.filter.velocity * (1.0 + lag)
-    assert np.allclose(many.points.mean(axis=1)[-1], expected, atol=0.02)  # 5 standard errors
+    assert np.allclose(many.hand.mean(axis=1)[-1], expected, atol=0.02)  # 5 standard errors
     again = pred.predict(horizon=1.0, dt=0.05, n_particles=30, rng=1)
     assert np.array_equal(again.points, p.points)
 

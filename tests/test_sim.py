@@ -43,6 +43,17 @@ def test_every_finished_motion_delivers_its_part(study, mode):
         assert run.metrics["end_error_max"] <= 0.015
 
 
+@pytest.mark.parametrize("mode", ["none", "spatial", "temporal", "hybrid"])
+def test_every_command_stream_is_one_a_real_arm_accepts(study, mode):
+    """Finite differences of the recorded commands at the control rate, over the limits."""
+    for run in study[mode]:
+        q = run["q"]
+        assert run.metrics["velocity_ratio"] > 0.05  # it moved
+        for name in ("velocity", "acceleration", "jerk"):
+            assert run.metrics[f"{name}_ratio"] <= 1.0 + 1e-9, (name, run.metrics[f"{name}_ratio"])
+        assert len(q) > 100
+
+
 def test_temporal_scaling_finishes_fewer_motions_than_spatial_deformation(study):
     temporal = sum(r.metrics["robot_motions"] for r in study["temporal"])
     spatial = sum(r.metrics["robot_motions"] for r in study["spatial"])

@@ -95,7 +95,7 @@ def test_an_elbow_only_sphere_is_cleared_in_the_default_budget(robots, arm):
     case = obstacle_case(arm, robot, mesh, promp, robot.body_names.index(link), np.random.default_rng(seed),
                          tool_away=away, attempts=80)
     assert case is not None
-    centre = case.prediction.points[0, 0]
+    centre = case.prediction.hand[0, 0]
     tool = robot.tool_position(promp.mean(np.linspace(0, 1, 100)))
     assert np.linalg.norm(tool - centre, axis=1).min() - case.prediction.radius > away - 0.15  # the tool is far
     rate = 1.0 / promp.duration
@@ -110,7 +110,7 @@ def test_particle_cloud_crossing_over_time(panda, panda_mesh, promp, free):
     t0 = 0.4  # the hand is forecast to reach across the path about a second from now
     phase = t0 * rate
     pred = crossing_prediction(t0, path, rng)  # 50 particles x 20 steps
-    assert pred.points.shape == (20, 50, 3)
+    assert pred.hand.shape == (20, 50, 3)
     before = dense_clearance(panda, promp, promp.mu_w, phase, rate, pred)  # the model the deformer keeps
     assert before.min() < MARGIN
     d = free.solve(phase, promp.mu_w, pred, rate)
@@ -275,7 +275,7 @@ def test_a_person_at_the_goal_cannot_be_deformed_around(panda, promp, deformer):
     assert d.status == "infeasible" and d.iterations == 0
     assert d.min_clearance < MARGIN
     z = np.linspace(0, 1, 200)
-    true = panda.clearance_batch(promp.trajectory(d.weights, z), pred.points[0], pred.radius).min
+    true = panda.clearance_batch(promp.trajectory(d.weights, z), *pred.spheres(0)).min
     assert d.min_clearance <= true + 1e-9  # honest: a bound, never better than the truth
 
 

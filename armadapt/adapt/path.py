@@ -133,16 +133,17 @@ class PathCheck:
         t_window = np.array(self.arrival(self.window), dtype=float)
         t_window[-1, 1] += self.hold  # the arm rests at the end of the motion for ``hold`` s
         lo, hi = pred.step_windows(t_window[:, 0], t_window[:, 1])
-        m = pred.n_particles
+        m, n_parts = pred.n_particles, pred.n_parts
         steps = max(int((hi - lo).max(initial=0)), 1)
         n_wp = len(self.z)
-        self.centers = np.empty((n_wp, steps * m, 3))
-        self.radii = np.empty((n_wp, steps * m))
-        centre, radius = np.empty((n_wp, steps, 3)), np.empty((n_wp, steps))
-        points = np.ascontiguousarray(pred.points.reshape(pred.n_steps, m, 3))
-        _gather_spheres(points, float(pred.radius), lo.astype(np.int64), hi.astype(np.int64), self.centers,
-                        self.radii, centre, radius)
-        # the spheres of a window come as one group of particles per forecast step
+        self.centers = np.empty((n_wp, steps * n_parts * m, 3))
+        self.radii = np.empty((n_wp, steps * n_parts * m))
+        centre, radius = np.empty((n_wp, steps * n_parts, 3)), np.empty((n_wp, steps * n_parts))
+        # part-major per step: the particles of one sphere of the arm lie together
+        points = np.ascontiguousarray(pred.points.transpose(0, 2, 1, 3).reshape(pred.n_steps, n_parts * m, 3))
+        _gather_spheres(points, np.repeat(pred.radii, m), m, lo.astype(np.int64), hi.astype(np.int64),
+                        self.centers, self.radii, centre, radius)
+        # the spheres of a window come as one group of particles per forecast step and sphere of the arm
         self.groups = SphereGroups(m, centre, radius)
 
     # --------------------------------------------------------- evaluation
@@ -345,44 +346,51 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather_spheres(points, radius, lo, hi, centers, radii, g_centre, g_radius):  # pragma: no cover - compiled
-    """Window j's spheres: the particles of forecast steps ``lo[j]..hi[j]-1``, slot
-    ``g * M + m`` for particle m of its g-th step, each grown by half its motion to the
-    neighbouring steps; unused slots sit at ``FAR`` with radius 0. Per step, the ball
-    around its particles (``g_centre``/``g_radius``)."""
-    n_steps, m = points.shape[0], points.shape[1]
-    grow = np.zeros((n_steps, m))
+def _gather_spheres(points, sphere_r, m, lo, hi, centers, radii, g_centre, g_radius):  # pragma: no cover - compiled
+    """Window j's spheres: those of forecast steps ``lo[j]..hi[j]-1``; ``points`` (S, Q, 3)
+    holds per step Q = P * m spheres of radius ``sphere_r`` (Q,), in groups of the ``m``
+    particles of one sphere of the arm. Slot ``g * Q + i`` is sphere i of the window's
+    g-th step, grown by half its motion to the neighbouring steps; unused slots sit at
+    ``FAR`` with radius 0. Per step and group, the ball around its spheres
+    (``g_centre``/``g_radius``, group ``g * P + p``)."""
+    n_steps, q = points.shape[0], points.shape[1]
+    n_parts = q // m
+    grow = np.zeros((n_steps, q))
     for s in range(n_steps - 1):
-        for k in range(m):
+        for k in range(q):
             hop = np.sqrt((points[s + 1, k, 0] - points[s, k, 0]) ** 2 + (points[s + 1, k, 1] - points[s, k, 1]) ** 2
                           + (points[s + 1, k, 2] - points[s, k, 2]) ** 2)
             grow[s, k] = max(grow[s, k], 0.5 * hop)
             grow[s + 1, k] = max(grow[s + 1, k], 0.5 * hop)
-    step_c, step_r = np.empty((n_steps, 3)), np.empty(n_steps)
+    part_c, part_r = np.empty((n_steps, n_parts, 3)), np.empty((n_steps, n_parts))
     for s in range(n_steps):
-        for r in range(3):
-            a, b = np.inf, -np.inf
-            for k in range(m):
-                a, b = min(a, points[s, k, r]), max(b, points[s, k, r])
-            step_c[s, r] = 0.5 * (a + b)
-        reach = 0.0
-        for k in range(m):
-            d = np.sqrt((points[s, k, 0] - step_c[s, 0]) ** 2 + (points[s, k, 1] - step_c[s, 1]) ** 2
-                        + (points[s, k, 2] - step_c[s, 2]) ** 2)
-            reach = max(reach, d + radius + grow[s, k])
-        step_r[s] = reach
+        for p in range(n_parts):
+            for r in range(3):
+                a, b = np.inf, -np.inf
+                for k in range(p * m, (p + 1) * m):
+                    a, b = min(a, points[s, k, r]), max(b, points[s, k, r])
+                part_c[s, p, r] = 0.5 * (a + b)
+            reach = 0.0
+            for k in range(p * m, (p + 1) * m):
+                d = np.sqrt((points[s, k, 0] - part_c[s, p, 0]) ** 2 + (points[s, k, 1] - part_c[s, p, 1]) ** 2
+                            + (points[s, k, 2] - part_c[s, p, 2]) ** 2)
+                reach = max(reach, d + sphere_r[k] + grow[s, k])
+            part_r[s, p] = reach
+    n_window_steps = g_radius.shape[1] // n_parts
     for j in range(centers.shape[0]):
-        for g in range(g_radius.shape[1]):
+        for g in range(n_window_steps):
             s = lo[j] + g
             inside = s < hi[j]
-            for r in range(3):
-                g_centre[j, g, r] = step_c[s, r] if inside else FAR
-            g_radius[j, g] = step_r[s] if inside else 0.0
-            for k in range(m):
-                slot = g * m + k
+            for p in range(n_parts):
+                group = g * n_parts + p
+                for r in range(3):
+                    g_centre[j, group, r] = part_c[s, p, r] if inside else FAR
+                g_radius[j, group] = part_r[s, p] if inside else 0.0
+            for k in range(q):
+                slot = g * q + k
                 for r in range(3):
                     centers[j, slot, r] = points[s, k, r] if inside else FAR
-                radii[j, slot] = radius + grow[s, k] if inside else 0.0
+                radii[j, slot] = sphere_r[k] + grow[s, k] if inside else 0.0
 
 
 @numba.njit(cache=True, nogil=True)

@@ -310,9 +310,10 @@ class TemporalScaler:
             return False
         q = self.promp.trajectory(weights, [self.phase])
         caps = self.robot.capsule_clearance
-        mean = prediction.points.mean(axis=1)  # (S, 3)
-        later = caps.nearest(q, mean, prediction.radius, 1, False).min
-        now = caps.nearest(q, mean[:1], prediction.radius, 1, False).min
+        mean = prediction.mean_chain()  # (S, P, 3): the mean of each sphere along the arm
+        radii = np.tile(prediction.radii, prediction.n_steps)
+        later = caps.nearest(q, mean.reshape(-1, 3), radii, 1, False).min
+        now = caps.nearest(q, mean[0], prediction.radii, 1, False).min
         return later < self.margin and later < now - approach
 
     def _check_path(self, phase: float, weights, prediction: Prediction) -> tuple[float | None, float]:
@@ -320,9 +321,9 @@ class TemporalScaler:
         if phase >= 1.0:
             return None, float("inf")
         if self.check == "conservative":
-            pts = prediction.all_points()
+            chains = prediction.points.reshape(-1, prediction.n_parts, 3)  # every particle's arm at any time
             remaining = (1.0 - phase) / self.max_rate + 1.0
-            prediction = Prediction.static(pts, prediction.radius, prediction.t0, horizon=remaining,
+            prediction = Prediction.static(chains, prediction.radii, prediction.t0, horizon=remaining,
                                            dt=max(remaining / 10, 0.05))
             timing = self.max_rate
         else:

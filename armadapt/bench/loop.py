@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from ..adapter import Adapter
+from ..output import JerkLimitedOutput
 from ..human.predictor import HumanPredictor
 from ..robot import Robot
 from ..scene import Scene
@@ -27,13 +28,39 @@ from ..status import Reason
 from .harness import Section, Timing, fmt_time
 
 
-def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate: float = 100.0,
-                 collect: bool = False, seed: int = 0, wait: str = "spin", null: bool = False) -> dict:
-    """Run the loop in real time; returns step times (s), commands' status reasons, replans.
+def paced(rate: float, n: int, call, wait: str = "spin", collect: bool = False) -> np.ndarray:
+    """Call ``call(k)`` at cycle k of a real-time loop at ``rate`` Hz; its times (s).
 
     ``wait``: "spin" busy-waits for each cycle's start (a control thread with a core of
     its own); "sleep" sleeps until 0.2 ms before it (the core idles between cycles).
-    ``null``: time an empty call instead of the step (what the machine itself adds)."""
+    The collector is frozen and, unless ``collect``, off while the loop runs."""
+    period = 1.0 / rate
+    steps = np.empty(n)
+    gc.collect()
+    gc.freeze()
+    if not collect:
+        gc.disable()
+    try:
+        start = time.perf_counter()
+        for k in range(n):
+            due = start + k * period
+            while wait == "sleep" and time.perf_counter() < due - 2e-4:
+                time.sleep(5e-5)
+            while time.perf_counter() < due:
+                pass
+            tick = time.perf_counter()
+            call(k)
+            steps[k] = time.perf_counter() - tick
+    finally:
+        gc.enable()
+        gc.unfreeze()
+    return steps
+
+
+def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate: float = 100.0,
+                 collect: bool = False, seed: int = 0, wait: str = "spin") -> dict:
+    """The adapter in the loop; returns step times (s), the commands' status reasons,
+    the replans taken over and the period."""
     scene = Scene.load("pick_place")
     robot = Robot.load(scene.robot)
     predictor = HumanPredictor.from_dict(learn_human(scene, seed).to_dict())
@@ -41,56 +68,56 @@ def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate:
     every = max(int(round(rate / marker_rate)), 1)
     period = 1.0 / rate
     n = int(seconds * rate)
-    steps = np.empty(n)
-    reasons = Reason.NONE
+    seen = {"reasons": Reason.NONE}
     with Adapter(robot, scene.load_motions(), predictor, mode, dwell=scene.dwell, threaded=True) as adapter:
         for k in range(int(0.5 * rate)):  # warm-up cycles (compiled kernels, caches), not timed
             adapter.step((k + 1) * period, person.observe((k + 1) * period) if k % every == 0 else None)
         t0 = (int(0.5 * rate) + 1) * period
         hands = [person.observe(t0 + k * period) if k % every == 0 else None for k in range(n)]
-        gc.collect()
-        gc.freeze()
-        if not collect:
-            gc.disable()
-        try:
-            start = time.perf_counter()
-            for k in range(n):
-                due = start + k * period
-                while wait == "sleep" and time.perf_counter() < due - 2e-4:
-                    time.sleep(5e-5)
-                while time.perf_counter() < due:
-                    pass
-                tick = time.perf_counter()
-                if null:
-                    _nothing(t0 + k * period, hands[k])
-                    steps[k] = time.perf_counter() - tick
-                    continue
-                cmd = adapter.step(t0 + k * period, hands[k])
-                steps[k] = time.perf_counter() - tick
-                reasons |= cmd.status.reasons
-        finally:
-            gc.enable()
-            gc.unfreeze()
+
+        def cycle(k: int) -> None:
+            seen["reasons"] |= adapter.step(t0 + k * period, hands[k]).status.reasons
+
+        steps = paced(rate, n, cycle, wait, collect)
         replans = len(adapter.replan_times)
-    return {"steps": steps, "reasons": reasons, "replans": replans, "period": period}
+    return {"steps": steps, "reasons": seen["reasons"], "replans": replans, "period": period}
 
 
-def _nothing(t, hand) -> None:
-    return None
+def probe_loop(rate: float, seconds: float, probe: str) -> dict:
+    """The same loop around a fixed piece of work instead of the step, to tell what the
+    machine adds: "empty" (a call that does nothing) or "output" (the jerk-limited
+    output filter alone, tracking a sinusoid on the Panda: the same work at any rate)."""
+    robot = Robot.load(Scene.load("pick_place").robot)
+    output = JerkLimitedOutput(robot, robot.home)
+    period = 1.0 / rate
+    amplitude = 0.2 * np.ones(robot.nq)
+    zero = np.zeros(robot.nq)
+
+    def cycle(k: int) -> None:
+        if probe == "output":
+            t = k * period
+            output.track(period, robot.home + amplitude * np.sin(t), amplitude * np.cos(t), zero)
+
+    for k in range(int(0.5 * rate)):
+        cycle(k)
+    return {"steps": paced(rate, int(seconds * rate), cycle), "reasons": Reason.NONE, "replans": 0,
+            "period": period}
 
 
 def _row(sec: Section, label: str, out: dict, target: bool) -> None:
     steps, period = out["steps"], out["period"]
     timing = Timing(steps)
     over = int(np.sum(steps > period))
+    replans = f", {out['replans']} replans taken over" if out["replans"] else ""
     sec.add(f"{label}: step median, p99, p99.9, max",
             f"{fmt_time(timing.median)}, {fmt_time(timing.p99)}, {fmt_time(float(np.percentile(steps, 99.9)))}, "
-            f"{fmt_time(float(steps.max()))} (n={len(steps)}, {out['replans']} replans taken over)",
+            f"{fmt_time(float(steps.max()))} (n={len(steps)}{replans})",
             "p99 < 0.3 ms, max < 1 ms" if target else "",
             (timing.p99 < 0.3e-3 and steps.max() < 1e-3) if target else None)
-    flags = out["reasons"] & (Reason.WORKER_LATE | Reason.WORKER_FAILED | Reason.LIMITED)
-    sec.add(f"{label}: overruns (steps longer than the {fmt_time(period)} period); worker or limit flags",
-            f"{over}; {flags.name if flags else 'none'}", "0" if target else "", over == 0 if target else None)
+    if out["replans"] or target:
+        flags = out["reasons"] & (Reason.WORKER_LATE | Reason.WORKER_FAILED | Reason.LIMITED)
+        sec.add(f"{label}: overruns (steps longer than the {fmt_time(period)} period); worker or limit flags",
+                f"{over}; {flags.name if flags else 'none'}", "0" if target else "", over == 0 if target else None)
 
 
 def run(quick: bool = False) -> Section:
@@ -100,6 +127,10 @@ def run(quick: bool = False) -> Section:
     _row(sec, "100 Hz", control_loop(100.0, seconds), True)
     _row(sec, "1 kHz, sleeping between cycles", control_loop(1000.0, seconds, wait="sleep"), False)
     _row(sec, "1 kHz, garbage collector on", control_loop(1000.0, seconds, collect=True), False)
-    _row(sec, "1 kHz, an empty call instead of step (the machine's own jitter)",
-         control_loop(1000.0, seconds, null=True), False)
+    probe_seconds = 2.0 if quick else 10.0
+    _row(sec, "probe, 1 kHz: an empty call (what the loop itself costs)", probe_loop(1000.0, probe_seconds, "empty"),
+         False)
+    for rate in (1000.0, 100.0):
+        _row(sec, f"probe, {rate:.0f} Hz: the output filter alone (the same work at either rate)",
+             probe_loop(rate, probe_seconds, "output"), False)
     return sec

@@ -75,8 +75,8 @@ def _obstacle_suite(sec: Section, quick: bool) -> None:
         deformer.previous = None
         d = _quiet(lambda: deformer.solve(case.phase, case.promp.mu_w, case.prediction, rate))
         z = np.linspace(case.phase, 1.0, DENSE)
-        true = mesh.clearance_batch(case.promp.trajectory(d.weights, z), case.prediction.points[0],
-                                    case.prediction.radius, activation=0.5).min
+        centres, radii = case.prediction.spheres(0)
+        true = mesh.clearance_batch(case.promp.trajectory(d.weights, z), centres, radii, activation=0.5).min
         results.append((case.arm, d.status == "deformed" and true >= deformer.margin - 1e-3, d.solve_time, d.status))
     cleared = sum(r[1] for r in results)
     share = cleared / max(len(results), 1)

@@ -72,6 +72,18 @@ def summary_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def limits_table(results: dict, rate: float) -> str:
+    """Per mode, the largest velocity, acceleration and jerk of its command streams over
+    the robot's limits (finite differences at the control rate; a real arm takes <= 1)."""
+    lines = [f"largest ratio to the joint limits of the command streams (finite differences at {rate:.0f} Hz):"]
+    for mode, runs in results.items():
+        worst = {k: max(m[f"{k}_ratio"] for _, m, _, _ in runs) for k in ("velocity", "acceleration", "jerk")}
+        verdict = "within the limits" if max(worst.values()) <= 1.0 + 1e-9 else "OVER THE LIMITS"
+        lines.append(f"  {mode:9s} velocity {worst['velocity']:.2f}  acceleration {worst['acceleration']:.2f}  "
+                     f"jerk {worst['jerk']:.2f}  ({verdict})")
+    return "\n".join(lines)
+
+
 def run_demo(output="armadapt-demo", seeds: int | None = None, scene="pick_place", html: bool = True) -> int:
     """The main job (see the module docstring); prints a table, writes the report."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -94,7 +106,7 @@ def run_demo(output="armadapt-demo", seeds: int | None = None, scene="pick_place
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar:
         task = bar.add_task("simulating", total=total)
         results = run_study(scene.path, out, seeds, progress=lambda mode, seed: bar.advance(task))
-    table = summary_table(results)
+    table = summary_table(results) + "\n\n" + limits_table(results, scene.simulation.control_rate)
     print(table)
     metrics = {mode: [{"seed": s, **m, "run": p} for s, m, _, p in runs] for mode, runs in results.items()}
     write_text_atomic(out / "metrics.json", json.dumps({"scene": str(scene.path), "seeds": seeds,

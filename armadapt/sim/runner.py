@@ -21,6 +21,7 @@ from ..adapter import Adapter
 from ..adapt.ssm import SpeedSeparationMonitor
 from ..errors import InputError
 from ..human.predictor import HumanPredictor
+from ..output import limit_ratios
 from ..robot import Robot
 from ..scene import Scene, goal_option
 from .human import HumanParams, SimulatedHuman
@@ -117,6 +118,7 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     metrics = run_metrics(arrays["t"], arrays["qd"], arrays["separation"], arrays["hand"], spec.margin,
                           adapter.completed, waits, min(human.cycles_done, cycles), adapter.replan_times,
                           spec.replan_period, deviation_rms, deviation_ee, adapter.arrivals)
+    metrics.update({f"{name}_ratio": value for name, value in limit_ratios(robot, arrays["q"], dt).items()})
     header = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
@@ -188,7 +190,7 @@ class _Recorder:
 
     def replan(self, t, prediction, weights, motion) -> None:
         """A plan taken over at time ``t``, with the forecast it was planned against."""
-        pts = prediction.points[PREDICTION_STEPS, :PREDICTION_PARTICLES]
+        pts = prediction.hand[PREDICTION_STEPS, :PREDICTION_PARTICLES]
         self.replans["replan_t"].append(t)
         self.replans["prediction_points"].append(pts.astype(np.float32))
         self.replans["plan_weights"].append(np.asarray(weights, dtype=float))
