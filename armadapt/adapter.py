@@ -101,6 +101,13 @@ class Arrival:
     tool_error: float
 
 
+def _marker(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (3,):
+        raise InputError(f"{name} must have shape (3,) or be None, got {arr.shape}")
+    return arr
+
+
 def _number(value, name: str, minimum: float = 0.0, strict: bool = False) -> float:
     try:
         value = float(value)
@@ -195,6 +202,8 @@ class Adapter:
         self._going_on = False
         self._now: _PlanNow | None = None
         self._closed = False
+        self._person = None
+        self._rest_clearance = None
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -203,7 +212,7 @@ class Adapter:
         promp = self.motions[0]
         now = _plan_state(self.weights, promp.n_joints, promp.basis.centers, float(promp.basis.width), 0.5, 0.1,
                           self._v_lim, self._a_lim, self._j_lim, self._displacement)
-        self.robot.capsule_clearance.point_distance(now[0][0], np.zeros(3))
+        self.robot.capsule_clearance.approach(now[0][0], now[0][1], np.zeros((1, 3)), np.zeros(1))
         HandFilter().update(0.0, np.zeros(3))
         if isinstance(self._worker, ProcessWorker):
             decode_reply(encode_result(ReplanResult(0, 0, self.weights, "clear", 0.0, None, None, 0.0)))
@@ -250,10 +259,15 @@ class Adapter:
 
     def step(self, t: float, hand=None, *, elbow=None, shoulder=None) -> Command:
         """One control cycle at time ``t`` (s): ``hand`` (3,) is a new wrist marker sample
-        (NaN: lost; None: no new sample this cycle); returns the command for time ``t``."""
+        (NaN: lost; None: no new sample this cycle), ``elbow`` and ``shoulder`` the same
+        arm's markers of that motion-capture frame where they are tracked; returns the
+        command for time ``t``."""
         t = self._check_time(t)
         if hand is not None:
-            self._observe(t, hand)
+            self._observe(t, hand, elbow, shoulder)
+        elif elbow is not None or shoulder is not None:
+            raise InputError("elbow and shoulder samples come with the wrist's (one motion-capture frame); "
+                             "pass hand=NaN if the wrist marker is lost")
         if self.time is None:
             self.start(t)
         if self._worker is not None:
@@ -284,20 +298,22 @@ class Adapter:
             return self._emit(dt, Word.DWELL, reasons)
         return self._emit(dt, word, reasons)
 
-    def _observe(self, t: float, hand) -> None:
-        """A new wrist sample. Threaded, only the hand filter runs here and the learning
-        runs in the worker (its copy of the predictor gets every sample through shared
-        memory); inline, the predictor observes it."""
-        hand = np.asarray(hand, dtype=float)
-        if hand.shape != (3,):
-            raise InputError(f"hand must have shape (3,) or be None, got {hand.shape}")
+    def _observe(self, t: float, hand, elbow, shoulder) -> None:
+        """A new motion-capture frame. Threaded, only the hand filter and the arm markers
+        are kept here and the learning runs in the worker (its copy of the predictor gets
+        every frame through shared memory); inline, the predictor observes it."""
+        hand = _marker(hand, "hand")
+        elbow = None if elbow is None else _marker(elbow, "elbow")
+        shoulder = None if shoulder is None else _marker(shoulder, "shoulder")
         if isinstance(self._worker, ProcessWorker):
             self.predictor.filter.update(t, hand)
-            self._worker.observe(t, hand)
+            self.predictor.observe_arm(t, hand, elbow, shoulder)
+            self._worker.observe(t, hand, elbow, shoulder)
         else:
-            self.predictor.observe(t, hand)
+            self.predictor.observe(t, hand, elbow=elbow, shoulder=shoulder)
         if math.isfinite(hand[0]) and math.isfinite(hand[1]) and math.isfinite(hand[2]):
             self.last_seen = t
+        self._person = None  # the person's spheres now: recomputed on first use
 
     def _check_time(self, t) -> float:
         try:
@@ -451,8 +467,10 @@ class Adapter:
 
     def _waited_enough(self, word: Word) -> bool:
         """Break a standoff: after ``patience`` s at rest for a hand that does not come
-        (slow, and more than two margins away) the arm goes on, under the
-        speed-and-separation monitor, until the hand moves again or the motion ends."""
+        (slow, and more than two margins away from the rest of the path, the person as
+        they are now) the arm goes on, under the speed-and-separation monitor, until the
+        hand moves again or the motion ends. A hand resting on the path, or at the goal,
+        is waited for."""
         filt = self.predictor.filter
         if self._going_on:
             if filt.speed > 0.3:
@@ -466,14 +484,52 @@ class Adapter:
             return False
         if self.time - self._stopped_since < self.patience or not filt.initialized or filt.speed > 0.15:
             return False
-        self._going_on = self._separation_now() > 2.0 * self.margin
+        self._going_on = self._rest_of_path_clearance() > 2.0 * self.margin
         return self._going_on
 
+    def _rest_of_path_clearance(self, samples: int = 16) -> float:
+        """Smallest distance (m) from the rest of the plan (``samples`` phases up to its
+        end) to the person held where they are now (once per frame and plan)."""
+        person = self._person_spheres()
+        key = (id(person), self.phase, id(self.weights))
+        if self._rest_clearance is None or self._rest_clearance[0] != key:
+            q = self.motions[self.motion].trajectory(self.weights, np.linspace(self.phase, 1.0, samples))
+            clearance = self.robot.capsule_clearance.nearest(q, person[0], person[1], 1, False).min
+            self._rest_clearance = (key, float(clearance), person, self.weights)  # keeps the keys' objects alive
+        return self._rest_clearance[1]
+
     def _ssm_cap(self) -> float:
-        filt = self.predictor.filter
-        if not filt.initialized:
+        """The speed-and-separation cap on the phase rate, by approach speeds along the
+        line between the arm's and the person's closest points (ISO/TS 15066; see
+        :class:`~armadapt.adapt.ssm.SpeedSeparationMonitor`)."""
+        if not self.predictor.filter.initialized:
             return math.inf
-        return self.ssm.rate_cap(self._separation_now(), filt.speed, self._plan_now().path_speed)
+        now = self._plan_now()
+        self._separation_now()
+        centres, radii, share = self._person_spheres()
+        human = -float(self.predictor.filter.velocity @ now.normal) * share[now.sphere]
+        return self.ssm.approach_rate_cap(now.separation, human, now.approach, now.a_z, now.j_z, self.margin)
+
+    def _person_spheres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The person now as spheres (centres (n, 3), radii (n,)) and the share of the
+        hand's velocity each one moves with: the filtered wrist (a point), and with a
+        shoulder known the forearm and upper arm (their covering radii, grown by the
+        elbow's uncertainty); the elbow taken to move at half the wrist's speed and the
+        shoulder to stay. Computed once per motion-capture frame."""
+        if self._person is None:
+            wrist = self.predictor.filter.position
+            arm = self.predictor.arm_now()
+            if arm is None:
+                self._person = (wrist[None], np.zeros(1), np.ones(1))
+            else:
+                model = self.predictor.arm
+                shoulder, elbow, wrist, error = arm
+                radii = model.radii(0.0, error)
+                tf = (np.arange(model.n_forearm) + 0.5) / model.n_forearm
+                tu = (np.arange(model.n_upper) + 0.5) / model.n_upper
+                share = np.concatenate([[1.0], 1.0 - 0.5 * tf, 0.5 * (1.0 - tu)])
+                self._person = (model.chain(shoulder, elbow, wrist), radii, share)
+        return self._person
 
     def _plan_now(self) -> _PlanNow:
         """The plan at the current phase (computed once per cycle, in one compiled call)."""
@@ -489,10 +545,13 @@ class Adapter:
         return now
 
     def _separation_now(self) -> float:
+        """Distance (m) from the arm to the person now, with the closest pair's approach
+        (m per unit phase), sphere and normal, computed once per cycle."""
         now = self._plan_now()
         if now.separation is None:
-            now.separation = self.robot.capsule_clearance.point_distance(now.state[0],
-                                                                        self.predictor.filter.position)
+            centres, radii, _ = self._person_spheres()
+            now.separation, now.approach, now.sphere, now.normal = self.robot.capsule_clearance.approach(
+                now.state[0], now.state[1], centres, radii)
         return now.separation
 
     def _velocity_cap(self) -> float:
@@ -567,11 +626,12 @@ class Adapter:
 class _PlanNow:
     """The plan at one cycle: ``state`` (3, D) = q, dq/dz, d2q/dz2; the caps the joint
     limits put on the phase (``v_cap`` 1/s, ``a_z`` 1/s^2, ``j_z`` 1/s^3); ``path_speed``
-    (m per unit phase, the fastest point of the arm); the separation to the hand (m, on
-    first use)."""
+    (m per unit phase, the fastest point of the arm); on first use, the separation to the
+    person (m), how fast the closest point approaches it (m per unit phase), which of the
+    person's spheres it is and the unit normal toward it."""
 
     __slots__ = ("time", "motion", "phase", "weights", "state", "v_cap", "a_z", "j_z", "path_speed",
-                 "separation")
+                 "separation", "approach", "sphere", "normal")
 
     def __init__(self, time, motion, phase, weights):
         self.time, self.motion, self.phase, self.weights = time, motion, phase, weights

@@ -232,6 +232,24 @@ class CapsuleClearance:
                                      ch.kind, ch.q_index, self.prim_a, self.prim_b, self.prim_r, self.prim_joint,
                                      np.ascontiguousarray(point, dtype=float), rots, origins))
 
+    def approach(self, q: np.ndarray, dq: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+                 step: float = 1e-4) -> tuple[float, float, int, np.ndarray]:
+        """The closest pair between the arm at ``q`` and spheres (n, 3) of ``radii`` (n,):
+        ``(distance in m, how fast the arm's closest point moves toward that sphere's
+        centre per unit of dq (m per unit), the sphere's index, the unit normal from the
+        arm to it)``. The speed is the witness point's velocity ``J_p dq`` along the normal,
+        from the same material point placed at ``q + step dq`` (a control loop's fast
+        path: no validation; finite float arrays)."""
+        ch = self.chain
+        rots = np.empty((ch.n_joints, 3, 3))
+        origins = np.empty((ch.n_joints, 3))
+        normal = np.empty(3)
+        out = _approach(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(dq, dtype=float), float(step),
+                        ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index, self.prim_a, self.prim_b,
+                        self.prim_r, self.prim_joint, np.ascontiguousarray(centres, dtype=float),
+                        np.ascontiguousarray(radii, dtype=float), rots, origins, normal)
+        return float(out[0]), float(out[1]), int(out[2]), normal
+
     def world_segments(self, q) -> tuple[np.ndarray, np.ndarray]:
         """World endpoints (P, 3), (P, 3) of every capsule at configuration ``q``."""
         a, b = self.world_segments_batch(np.atleast_2d(q))
@@ -504,6 +522,50 @@ def _point_distance(q, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, 
 
 
 @numba.njit(cache=True, nogil=True)
+def _capsule_point(rots, origins, j, a, b):  # pragma: no cover - compiled
+    """World end points of a capsule on joint j."""
+    pa, pb = np.empty(3), np.empty(3)
+    for r in range(3):
+        pa[r] = origins[j, r] + rots[j, r, 0] * a[0] + rots[j, r, 1] * a[1] + rots[j, r, 2] * a[2]
+        pb[r] = origins[j, r] + rots[j, r, 0] * b[0] + rots[j, r, 1] * b[1] + rots[j, r, 2] * b[2]
+    return pa, pb
+
+
+@numba.njit(cache=True, nogil=True)
+def _approach(q, dq, step, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint, centres,
+              radii, rots, origins, normal):  # pragma: no cover - compiled
+    """(distance, approach speed per unit dq, sphere index) of the closest capsule-sphere
+    pair (see CapsuleClearance.approach); ``normal`` gets the unit normal."""
+    fk_one(q, parent, rot, trans, axis, kind, q_index, rots, origins, np.empty((3, 3)), np.empty((3, 3)))
+    best, best_p, best_i, best_t = np.inf, -1, -1, 0.0
+    witness = np.zeros(3)
+    for p in range(prim_r.shape[0]):
+        pa, pb = _capsule_point(rots, origins, prim_joint[p], prim_a[p], prim_b[p])
+        ab = pb - pa
+        denom = ab @ ab
+        for i in range(centres.shape[0]):
+            t = 0.0
+            if denom > 1e-24:
+                t = min(max(((centres[i] - pa) @ ab) / denom, 0.0), 1.0)
+            x = pa + t * ab
+            d = np.sqrt(((centres[i] - x) ** 2).sum()) - prim_r[p] - radii[i]
+            if d < best:
+                best, best_p, best_i, best_t = d, p, i, t
+                witness[:] = x
+    if best_p < 0:
+        normal[:] = 0.0
+        return best, 0.0, -1.0
+    gap = centres[best_i] - witness
+    length = np.sqrt((gap ** 2).sum())
+    normal[:] = gap / max(length, 1e-12)
+    fk_one(q + step * dq, parent, rot, trans, axis, kind, q_index, rots, origins, np.empty((3, 3)),
+           np.empty((3, 3)))
+    pa, pb = _capsule_point(rots, origins, prim_joint[best_p], prim_a[best_p], prim_b[best_p])
+    moved = pa + best_t * (pb - pa)
+    return best, ((moved - witness) @ normal) / step, float(best_i)
+
+
+@numba.njit(cache=True, nogil=True)
 def place_segments(rots, origins, prim_joint, prim_a, prim_b, out_a, out_b):  # pragma: no cover - compiled
     """World capsule end points for every configuration: ``oR_j a + o_j``."""
     for k in range(rots.shape[0]):
@@ -592,6 +654,32 @@ class MeshClearance:
                         jac[k, b, s] = -normal @ self._point_jacobian(joint, witness)
         return TrajectoryClearance(dist, jac, active)
 
+    def capsule_distance(self, q, a, b, radius: float, activation: float = np.inf) -> float:
+        """Smallest signed distance (m) from the robot's meshes at ``q`` to the capsule
+        with axis ``a``-``b`` (3,) and ``radius`` (Coal, one call per body geometry; bodies
+        whose bounding sphere is farther than ``activation`` give that lower bound)."""
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        axis = b - a
+        length = float(np.linalg.norm(axis))
+        shape = coal.Capsule(max(float(radius), 1e-9), max(length, 1e-9))
+        tf = coal.Transform3s(_rotation_to(axis / max(length, 1e-12)), 0.5 * (a + b))
+        self._place(np.asarray(q, dtype=float), False)
+        best = np.inf
+        for body, ids in enumerate(self.body_geometries):
+            centre = self.data.oMi[int(self.body_joint[body])].act(self.body_centre[body])
+            lower = _segment_point_distance(a, b, centre) - self.body_radius[body] - radius
+            if lower > activation:
+                best = min(best, lower)
+                continue
+            for gid in ids:
+                placement = self.geometry_data.oMg[gid]
+                self.result.clear()
+                d = coal.distance(self.geometry_model.geometryObjects[gid].geometry,
+                                  coal.Transform3s(placement.rotation, placement.translation), shape, tf,
+                                  self.request, self.result)
+                best = min(best, d)
+        return float(best)
+
     def _place(self, q, jacobian: bool) -> None:
         if jacobian:
             pin.computeJointJacobians(self.model, self.data, q)
@@ -617,6 +705,21 @@ class MeshClearance:
         j6 = pin.getJointJacobian(self.model, self.data, int(joint), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         offset = point - self.data.oMi[int(joint)].translation
         return j6[:3] - pin.skew(offset) @ j6[3:]
+
+
+def _rotation_to(direction) -> np.ndarray:
+    """A rotation whose z axis is the unit vector ``direction`` (Coal's capsules lie on z)."""
+    z = np.asarray(direction, dtype=float)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _segment_point_distance(a, b, p) -> float:
+    ab = b - a
+    t = min(max(float((p - a) @ ab) / max(float(ab @ ab), 1e-24), 0.0), 1.0)
+    return float(np.linalg.norm(p - a - t * ab))
 
 
 def _geometry_bounds(geometry_model, ids) -> tuple[np.ndarray, float]:

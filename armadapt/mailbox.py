@@ -32,6 +32,7 @@ import numpy as np
 from .errors import ArmadaptError
 
 _HEADER = struct.Struct("<QQI")
+WIDTH = 11  # a ring slot: index, time, wrist, elbow, shoulder
 _PAYLOAD = 24
 
 
@@ -105,26 +106,28 @@ class Mailbox:
 
 
 class SampleRing:
-    """Marker samples ``(t, x, y, z)`` in a shared ring of ``size`` slots: one writer
-    appends, one reader in another process takes everything new, in order.
+    """Motion-capture frames ``(t, wrist, elbow, shoulder)`` in a shared ring of ``size``
+    slots: one writer appends, one reader in another process takes everything new, in
+    order.
 
-    Slot ``k % size`` holds ``(k, t, x, y, z)``: the reader accepts sample ``k`` only if
-    its slot says ``k`` (written whole; a slot overwritten since, by a writer more than
-    ``size`` samples ahead, is reported as lost). Element 0 of the block counts the
-    samples written. NaN coordinates (a lost marker) travel as they are.
+    Slot ``k % size`` holds ``(k, t, wrist (3), elbow (3), shoulder (3))``: the reader
+    accepts frame ``k`` only if its slot says ``k`` (written whole; a slot overwritten
+    since, by a writer more than ``size`` frames ahead, is reported as lost). Element 0
+    of the block counts the frames written. NaN coordinates (a lost marker) travel as
+    they are; an elbow or shoulder that was not given (None) travels as +inf.
     """
 
     def __init__(self, block: shared_memory.SharedMemory, owner: bool):
         self._block, self._owner = block, owner
         self._data = np.ndarray((block.size // 8,), dtype=np.float64, buffer=block.buf)
-        self.size = (len(self._data) - 1) // 5
-        self._slots = self._data[1:1 + 5 * self.size].reshape(self.size, 5)
+        self.size = (len(self._data) - 1) // WIDTH
+        self._slots = self._data[1:1 + WIDTH * self.size].reshape(self.size, WIDTH)
         self._next = 0  # writer: samples written; reader: the next sample it expects
         self._closed = False
 
     @classmethod
     def create(cls, size: int) -> SampleRing:
-        block = shared_memory.SharedMemory(create=True, size=8 * (1 + 5 * int(size)))
+        block = shared_memory.SharedMemory(create=True, size=8 * (1 + WIDTH * int(size)))
         ring = cls(block, owner=True)
         ring._data[:] = -1.0
         ring._data[0] = 0.0
@@ -140,11 +143,13 @@ class SampleRing:
     def name(self) -> str:
         return self._block.name
 
-    def append(self, t: float, p) -> None:
+    def append(self, t: float, p, elbow=None, shoulder=None) -> None:
         k = self._next
         slot = self._slots[k % self.size]
         slot[1] = t
         slot[2:5] = p
+        slot[5:8] = np.inf if elbow is None else elbow
+        slot[8:11] = np.inf if shoulder is None else shoulder
         slot[0] = k  # last: the slot is whole
         self._next = k + 1
         self._data[0] = k + 1
@@ -155,11 +160,12 @@ class SampleRing:
         return self._next
 
     def take(self, upto: int | None = None) -> tuple[np.ndarray, int]:
-        """``(samples (n, 4) of t, x, y, z, in order; how many were lost)``: everything
-        written since the last ``take`` (only samples before number ``upto``, if given)."""
+        """``(frames (n, 10) of t, wrist, elbow, shoulder in order; how many were lost)``:
+        everything written since the last ``take`` (only frames before number ``upto``,
+        if given)."""
         end = int(self._data[0]) if upto is None else min(int(self._data[0]), int(upto))
         if end <= self._next:
-            return np.empty((0, 4)), 0
+            return np.empty((0, WIDTH - 1)), 0
         lost = max(end - self._next - self.size, 0)
         start = self._next + lost
         index = np.arange(start, end)

@@ -389,6 +389,18 @@ class Robot:
             raise RobotError(f"clearance takes one configuration of shape ({self.nq},); use clearance_batch")
         return self._engine.evaluate(q[None, :], centers, radii, jacobian)[0]
 
+    def capsule_distance(self, q, a, b, radius: float, activation: float = np.inf) -> float:
+        """Smallest signed distance (m) from the robot at ``q`` to a capsule (axis ``a``-``b``,
+        ``radius``), e.g. a person's forearm: exact on the mesh model (Coal), else the
+        same through dense spheres of the capsule's radius (error below 0.1 mm)."""
+        q = self.check_q(q)
+        if hasattr(self._engine, "capsule_distance"):
+            return self._engine.capsule_distance(q, a, b, radius, activation)
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        n = max(int(np.ceil(np.linalg.norm(b - a) / 0.005)), 1) + 1
+        centres = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+        return float(self.capsule_clearance.nearest(q[None], centres, float(radius), 1, False).min)
+
     def clearance_batch(self, q, centers, radii, jacobian: bool = False, activation: float = np.inf,
                         ) -> TrajectoryClearance:
         """Distances along a trajectory ``q`` (K, nq); spheres (S, 3) or (K, S, 3).

@@ -31,6 +31,14 @@ class HumanSpec:
     hand_radius: float = 0.06
     pause_distance: float = 0.20
     dwell: dict = field(default_factory=dict)
+    # the working arm (world frame); without a shoulder the person is a hand alone
+    shoulder: tuple[float, float, float] | None = None  # m, seated upright
+    side: str = "right"  # which arm works
+    upper_arm: float = 0.32  # m, shoulder to elbow (the simulated person's)
+    forearm: float = 0.26  # m, elbow to wrist
+    upper_arm_radius: float = 0.055  # m
+    forearm_radius: float = 0.04  # m
+    markers: tuple[str, ...] = ("wrist",)  # tracked: "wrist", and "elbow", "shoulder"
 
 
 @dataclass(frozen=True)
@@ -181,9 +189,22 @@ def _human(doc, stations, fail) -> HumanSpec:
         if goal not in stations:
             fail(f"human.dwell: unknown station {goal!r}")
         _number(value, f"human.dwell.{goal}", fail, minimum=0.0)
-    rest = {k: v for k, v in doc.items() if k not in ("task", "dwell")}
-    spec = _section(rest, HumanSpec, "human", fail, extra={"task": tuple(tuple(s) for s in task),
-                                                            "dwell": {k: float(v) for k, v in dwell.items()}})
+    extra = {"task": tuple(tuple(s) for s in task), "dwell": {k: float(v) for k, v in dwell.items()}}
+    if "shoulder" in doc:
+        extra["shoulder"] = tuple(float(v) for v in _vector(doc["shoulder"], "human.shoulder", fail))
+    side = doc.get("side", "right")
+    if side not in ("right", "left"):
+        fail(f"human.side must be \"right\" or \"left\", got {side!r}")
+    extra["side"] = side
+    markers = doc.get("markers", ["wrist"])
+    if (not isinstance(markers, list) or "wrist" not in markers
+            or not set(markers) <= {"wrist", "elbow", "shoulder"} or len(set(markers)) != len(markers)):
+        fail(f"human.markers must list \"wrist\" and optionally \"elbow\" and \"shoulder\", got {markers!r}")
+    if set(markers) - {"wrist"} and "shoulder" not in extra:
+        fail("human.markers: tracking the elbow or shoulder needs human.shoulder (where the person sits)")
+    extra["markers"] = tuple(markers)
+    rest = {k: v for k, v in doc.items() if k not in ("task", "dwell", "shoulder", "side", "markers")}
+    spec = _section(rest, HumanSpec, "human", fail, extra=extra)
     if not 0.0 <= spec.dropout < 1.0:
         fail(f"human.dropout must be in [0, 1), got {spec.dropout}")
     return spec

@@ -23,6 +23,7 @@ import numpy as np
 
 from .adapt.temporal import Acceleration, Deceleration, RateSchedule
 from .errors import ArmadaptError
+from .human.arm import ArmModel
 from .human.forecast import ForecastState
 from .replan import ReplanRequest, ReplanResult
 
@@ -31,6 +32,7 @@ DEFORMER_STATUSES = ("clear", "deformed", "budget", "infeasible")
 SCHEDULE_STATUSES = ("cruise", "escaping", "slowing", "stopped", "resuming", "hard_stop")
 _DECELERATION = ("z0", "z_stop", "r0", "gamma", "m", "eps_start", "eps_stop")
 _ACCELERATION = ("t0", "r0", "r_max", "m_t", "eps_start")
+_ARM = tuple(ArmModel.__dataclass_fields__)
 
 
 class _Writer:
@@ -125,6 +127,11 @@ def encode_request(req: ReplanRequest) -> bytes:
           f.velocity_spread, f.arrive_radius, f.substeps)
     for a in (f.p0, f.v0, f.goals, f.chol, f.dwell, f.next_cdf, f.belief):
         w.arr(a)
+    if f.arm is None or f.shoulder is None:
+        w.num(-1.0)
+        return w.bytes()
+    w.num(1.0, f.swivel, f.elbow_error, *(float(getattr(f.arm, name)) for name in _ARM))
+    w.arr(f.shoulder)
     return w.bytes()
 
 
@@ -143,9 +150,16 @@ def _forecast_state(r: _Reader) -> ForecastState:
     p0, v0 = r.arr(), r.arr()
     goals = r.arr((-1, 3))
     k = len(goals)
-    return ForecastState(t0, p0, v0, radius, goals, r.arr((k, 3, 3)), r.arr(), r.arr((k, k)), r.arr(),
+    chol, dwell, next_cdf, belief = r.arr((k, 3, 3)), r.arr(), r.arr((k, k)), r.arr()
+    arm, shoulder, swivel, elbow_error = None, None, 0.0, 0.0
+    if r.num() > 0:
+        swivel, elbow_error = r.num(), r.num()
+        values = {name: r.num() for name in _ARM}
+        values.update(n_forearm=int(values["n_forearm"]), n_upper=int(values["n_upper"]))
+        arm, shoulder = ArmModel(**values), r.arr()
+    return ForecastState(t0, p0, v0, radius, goals, chol, dwell, next_cdf, belief,
                          None if resting < 0 else int(resting), elapsed, omega, accel_std, dwell_sigma, spread,
-                         arrive, int(substeps))
+                         arrive, int(substeps), arm, shoulder, swivel, elbow_error)
 
 
 # ----------------------------------------------------------------- results

@@ -27,6 +27,8 @@ import time
 import traceback
 from dataclasses import dataclass
 
+import numpy as np
+
 from .errors import ArmadaptError
 from .mailbox import Mailbox, SampleRing
 from .wire import decode_reply, decode_request, encode_error, encode_request, encode_result
@@ -139,10 +141,11 @@ class ProcessWorker:
         except (EOFError, OSError) as exc:
             return "dead", f"{type(exc).__name__}"
 
-    def observe(self, t: float, p) -> None:
-        """Pass a marker sample on to the worker's predictor (a few stores, no system call)."""
+    def observe(self, t: float, p, elbow=None, shoulder=None) -> None:
+        """Pass a motion-capture frame on to the worker's predictor (a few stores, no
+        system call)."""
         if not self._closed and self._samples is not None:
-            self._samples.append(t, p)
+            self._samples.append(t, p, elbow, shoulder)
 
     @property
     def observed(self) -> int:
@@ -317,6 +320,8 @@ def _learn(predictor, samples: SampleRing, upto: int | None = None) -> None:  # 
     rows, lost = samples.take(upto)
     if lost:
         log.warning("the replanning worker fell %d marker samples behind; they were not learned from", lost)
-    for t, x, y, z in rows:
-        if t > predictor.last_time:
-            predictor.observe(t, (x, y, z))
+    for row in rows:
+        if row[0] > predictor.last_time:
+            elbow, shoulder = row[4:7], row[7:10]
+            predictor.observe(row[0], row[1:4], elbow=None if np.isposinf(elbow[0]) else elbow,
+                              shoulder=None if np.isposinf(shoulder[0]) else shoulder)

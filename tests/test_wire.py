@@ -147,8 +147,9 @@ def test_samples_cross_to_another_process_in_order():
         rows, lost = ring.take()  # the reader side here, the writer there
         assert lost == 0
         np.testing.assert_array_equal(rows[:, 0], np.arange(50.0))
-        np.testing.assert_array_equal(rows[:, 1:], np.column_stack([np.arange(50.0), -np.arange(50.0),
-                                                                    0.5 * np.arange(50.0)]))
+        np.testing.assert_array_equal(rows[:, 1:4], np.column_stack([np.arange(50.0), -np.arange(50.0),
+                                                                     0.5 * np.arange(50.0)]))
+        assert np.isposinf(rows[:, 4:]).all()  # no elbow or shoulder given
     finally:
         ring.close()
 
@@ -162,10 +163,11 @@ def test_a_reader_that_fell_a_lap_behind_knows_what_it_lost():
         rows, lost = reader.take()
         assert lost == 24 and len(rows) == 16
         np.testing.assert_array_equal(rows[:, 0], np.arange(24.0, 40.0))
-        assert np.isnan(rows[-1, 1:]).all()  # a lost marker travels as NaN
-        ring.append(40.0, (1, 2, 3))
+        assert np.isnan(rows[-1, 1:4]).all()  # a lost marker travels as NaN
+        ring.append(40.0, (1, 2, 3), elbow=(4, 5, 6), shoulder=(np.nan, np.nan, np.nan))
         rows, lost = reader.take()
-        assert lost == 0 and rows.tolist() == [[40.0, 1.0, 2.0, 3.0]]
+        assert lost == 0 and rows[0, :7].tolist() == [40.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+        assert np.isnan(rows[0, 7:]).all()  # a lost shoulder marker
     finally:
         reader.close()
         ring.close()

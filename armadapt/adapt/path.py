@@ -56,6 +56,7 @@ from ..kinematics import fk_one
 from ..prediction import Prediction
 
 FAR = 1.0e3  # m: where unused sphere slots sit
+MERGE_TOLERANCE = 0.02  # m an arm sphere's particles may spread and still be searched as one ball
 SUBSAMPLES = 4  # fine intervals per half window
 
 
@@ -352,7 +353,8 @@ def _gather_spheres(points, sphere_r, m, lo, hi, centers, radii, g_centre, g_rad
     particles of one sphere of the arm. Slot ``g * Q + i`` is sphere i of the window's
     g-th step, grown by half its motion to the neighbouring steps; unused slots sit at
     ``FAR`` with radius 0. Per step and group, the ball around its spheres
-    (``g_centre``/``g_radius``, group ``g * P + p``)."""
+    (``g_centre``/``g_radius``, group ``g * P + p``); an arm sphere's group that is
+    hardly larger than its spheres is that ball alone."""
     n_steps, q = points.shape[0], points.shape[1]
     n_parts = q // m
     grow = np.zeros((n_steps, q))
@@ -376,6 +378,16 @@ def _gather_spheres(points, sphere_r, m, lo, hi, centers, radii, g_centre, g_rad
                             + (points[s, k, 2] - part_c[s, p, 2]) ** 2)
                 reach = max(reach, d + sphere_r[k] + grow[s, k])
             part_r[s, p] = reach
+    # an arm sphere (not the hand) whose particles agree to within MERGE_TOLERANCE is
+    # replaced by the ball around them all: one sphere to search instead of m, at most
+    # that much more cautious
+    merged = np.zeros((n_steps, n_parts), dtype=np.bool_)
+    for s in range(n_steps):
+        for p in range(1, n_parts):
+            largest = 0.0
+            for k in range(p * m, (p + 1) * m):
+                largest = max(largest, sphere_r[k] + grow[s, k])
+            merged[s, p] = part_r[s, p] - largest <= MERGE_TOLERANCE
     n_window_steps = g_radius.shape[1] // n_parts
     for j in range(centers.shape[0]):
         for g in range(n_window_steps):
@@ -388,9 +400,11 @@ def _gather_spheres(points, sphere_r, m, lo, hi, centers, radii, g_centre, g_rad
                 g_radius[j, group] = part_r[s, p] if inside else 0.0
             for k in range(q):
                 slot = g * q + k
+                live = inside and (not merged[s, k // m] or k % m == 0)
+                ball = inside and merged[s, k // m]
                 for r in range(3):
-                    centers[j, slot, r] = points[s, k, r] if inside else FAR
-                radii[j, slot] = sphere_r[k] + grow[s, k] if inside else 0.0
+                    centers[j, slot, r] = (part_c[s, k // m, r] if ball else points[s, k, r]) if live else FAR
+                radii[j, slot] = (part_r[s, k // m] if ball else sphere_r[k] + grow[s, k]) if live else 0.0
 
 
 @numba.njit(cache=True, nogil=True)

@@ -13,10 +13,24 @@ the measured separation ``d`` is at least ``S_p``, so the allowed speed is
 
 The monitor turns that into a cap on the phase rate from the fastest point of the arm
 per unit phase (m per unit phase, from the robot's lever arms).
+
+By approach speed (:meth:`SpeedSeparationMonitor.approach_rate_cap`): only the
+components of the two velocities along the line between the closest points count,
+``v_h`` the person's toward the robot and ``v_r = s r`` the robot's toward the person
+(``s`` m per unit phase at phase rate ``r``); an arm moving away (``s <= 0``) is not
+slowed. The robot's stop is the one its limits allow: the phase comes to rest from
+``r`` under its acceleration ``a`` and jerk ``j`` (1/s^2, 1/s^3) in ``T_s = r/a + a/j``
+covering ``B = r^2/(2a) + r a/(2j)`` of phase, so::
+
+    S_p(r) = v_h (T_r + T_s(r)) + s r T_r + s B(r) + C
+
+a quadratic in ``r``; the cap is its root at ``S_p = d``. An adapter passes its margin
+as the clearance to keep in place of ``C``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from ..errors import InputError
@@ -46,6 +60,25 @@ class SpeedSeparationMonitor:
         t_r, t_s = self.reaction_time, self.stopping_time
         spare = separation - self.intrusion - human_speed * (t_r + t_s)
         return max(spare, 0.0) / max(t_r + t_s / 2.0, 1e-9)
+
+    def approach_rate_cap(self, separation: float, human_approach: float, approach_per_phase: float,
+                          phase_accel: float, phase_jerk: float, keep: float = 0.0) -> float:
+        """Largest phase rate (1/s) with ``S_p(r) <= separation`` (module docstring):
+        ``human_approach`` m/s toward the robot (negative: away), ``approach_per_phase`` m
+        per unit phase toward the person, the phase's acceleration and jerk limits.
+        ``keep`` (m): a clearance the stop must still leave, used in place of ``C`` when
+        larger (an adapter's margin: the monitor stops the arm at the margin, not at
+        the intrusion distance)."""
+        a, j = max(phase_accel, 1e-9), max(phase_jerk, 1e-9)
+        v_h, s, t_r = max(human_approach, 0.0), approach_per_phase, self.reaction_time
+        if s <= 0.0:
+            return float("inf")
+        quad = s / (2.0 * a)
+        lin = v_h / a + s * t_r + s * a / (2.0 * j)
+        const = v_h * (t_r + a / j) + max(self.intrusion, keep) - separation
+        if const >= 0.0:
+            return 0.0
+        return (-lin + math.sqrt(lin * lin - 4.0 * quad * const)) / (2.0 * quad)
 
     def rate_cap(self, separation: float, human_speed: float, speed_per_phase: float) -> float:
         """Largest phase rate (1/s) for a path whose fastest point moves

@@ -33,4 +33,24 @@ def run(quick: bool = False) -> Section:
                    repeats=500 if quick else 5000))
     sec.add_timing("predict: 50 particles x 20 steps (1 s at 50 ms)",
                    measure(lambda: pred.predict(1.0, 0.05, 50), repeats=100 if quick else 2000), target=1e-3)
+    _whole_arm(sec, quick)
     return sec
+
+
+def _whole_arm(sec: Section, quick: bool) -> None:
+    """Wrist, elbow and shoulder markers of a simulated person with an arm."""
+    params = HumanParams(dwell={"B": 1.5}, shoulder=(1.25, 0.18, 0.30))
+    human = SimulatedHuman(GOALS, PAPER_TASK, params, rng=0)
+    times = human.sample_times(20.0 if quick else 120.0)
+    frames = [human.observe_arm(t) for t in times]
+    pred = HumanPredictor(shoulder=params.shoulder)
+    samples = np.empty(len(times))
+    for k, (t, (wrist, elbow, shoulder)) in enumerate(zip(times, frames, strict=True)):
+        start = time.perf_counter()
+        pred.observe(t, wrist, elbow=elbow, shoulder=shoulder)
+        samples[k] = time.perf_counter() - start
+    sec.add_timing(f"observe with wrist, elbow and shoulder markers ({times[-1]:.0f} s stream)", Timing(samples),
+                   target=200e-6)
+    parts = pred.predict(1.0, 0.05, 50).n_parts
+    sec.add_timing(f"predict, whole arm: 50 particles x 20 steps x {parts} spheres",
+                   measure(lambda: pred.predict(1.0, 0.05, 50), repeats=100 if quick else 2000), target=1.5e-3)

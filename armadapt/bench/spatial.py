@@ -22,16 +22,18 @@ URDF_ONLY = ("ur10", "package://example-robot-data/robots/ur_description/urdf/ur
 
 def replans(deformer, promp, scenes, rng):
     """Run each scene: replan every 50 ms along the motion, executing what comes back.
+    A scene is a hand path, or a (hand path, shoulder) pair for the whole arm.
 
     Returns per replan: (solve time, status, iterations, min clearance, problem inputs).
     """
     rate = 1.0 / promp.duration
     out = []
-    for path in scenes:
+    for scene in scenes:
+        path, shoulder = scene if isinstance(scene, tuple) else (scene, None)
         weights, t = promp.mu_w.copy(), 0.0
         deformer.previous = None
         while t * rate < 1.0:
-            pred = crossing_prediction(t, path, rng)
+            pred = crossing_prediction(t, path, rng, shoulder=shoulder)
             d = deformer.solve(t * rate, weights, pred, rate)
             out.append((d.solve_time, d.status, d.iterations, d.min_clearance, (t * rate, weights, pred, rate)))
             weights = np.array(d.weights)  # the best plan found is the plan executed
@@ -118,7 +120,27 @@ def run(quick: bool = False) -> Section:
     _slsqp(sec, deformer, worked, quick)
     _engines(sec, deformer, worked[:20])
     _free_end(sec, robot, promp, scenes)
+    _whole_arm(sec, deformer, robot, promp, quick)
     return sec
+
+
+def _whole_arm(sec: Section, deformer, robot, promp, quick: bool) -> None:
+    """The crossing replans with the person's whole arm forecast (7 spheres a particle:
+    hand, three on the forearm, three on the upper arm, the elbow estimated), checked
+    on the mesh model against the true (forecast) spheres."""
+    scenes = crossing_scenes(promp, robot, 1 if quick else 4, seed=0, shoulders=True)
+    replans(deformer, promp, scenes[:1], np.random.default_rng(1))
+    results = _quiet(lambda: replans(deformer, promp, scenes, np.random.default_rng(0)))
+    statuses = {s: sum(1 for r in results if r[1] == s) for s in ("clear", "deformed", "budget", "infeasible")}
+    pred = results[0][4][2]
+    sec.add(f"whole arm: the same crossings, {pred.n_particles} particles x {pred.n_steps} steps x {pred.n_parts} "
+            "spheres (hand, forearm, upper arm)", f"{len(results)} replans: " +
+            ", ".join(f"{k} {v}" for k, v in statuses.items()))
+    worked = [r for r in results if r[1] != "clear"]
+    if worked:
+        timing = Timing(np.array([r[0] for r in worked]))
+        sec.add_timing("whole arm: solve time (replans that had to deform or return)", timing, target=3e-3)
+        sec.add("  their p99", fmt_time(timing.p99), "p99 < 10 ms", timing.p99 < 10e-3)
 
 
 def _slsqp(sec: Section, deformer, worked, quick: bool) -> None:

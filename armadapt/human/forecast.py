@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..prediction import Prediction
+from .arm import ArmModel
 from .particles import propagate
 
 N_LEGS = 4  # goals a particle may visit within one forecast
@@ -30,7 +31,8 @@ class ForecastState:
     learned: their Cholesky factors ``chol`` (K, 3, 3), mean dwells ``dwell`` (K,), the
     cumulative next-goal distribution from each goal ``next_cdf`` (K, K), the belief
     ``belief`` (K,) over the goal of the current reach, and, when the hand rests at a
-    goal, its index ``resting`` and the time ``elapsed`` it has rested there.
+    goal, its index ``resting`` and the time ``elapsed`` it has rested there. With an
+    ``arm`` and a ``shoulder`` the forecast carries the forearm and upper arm too.
     """
 
     t0: float
@@ -50,6 +52,10 @@ class ForecastState:
     velocity_spread: float
     arrive_radius: float
     substeps: int
+    arm: ArmModel | None = None  # with a shoulder: the forecast carries the whole arm
+    shoulder: np.ndarray | None = None  # m, where the shoulder is (marker or seat)
+    swivel: float = 0.0  # rad, the elbow's swivel (measured or natural)
+    elbow_error: float = 0.0  # m, how far the elbow may be off (widens the arm's spheres)
 
 
 def forecast(state: ForecastState, horizon: float, dt: float, n_particles: int, gen) -> Prediction:
@@ -57,7 +63,7 @@ def forecast(state: ForecastState, horizon: float, dt: float, n_particles: int, 
     n_steps = max(int(round(horizon / dt)), 1)
     times = state.t0 + dt * np.arange(1, n_steps + 1)
     if not len(state.goals):
-        return Prediction(state.t0, times, _free(state, dt, n_steps, n_particles, gen), state.radius)
+        return _with_arm(state, times, _free(state, dt, n_steps, n_particles, gen))
     m, k = int(n_particles), len(state.goals)
     start_mode = np.zeros(m, dtype=np.int64)
     start_goal = np.empty(m, dtype=np.int64)
@@ -75,7 +81,18 @@ def forecast(state: ForecastState, horizon: float, dt: float, n_particles: int, 
         gen.standard_normal((m, n_steps, 3)), gen.random((m, N_LEGS)), gen.standard_normal((m, N_LEGS, 3)),
         gen.standard_normal((m, N_LEGS)), points,
     )
-    return Prediction(state.t0, times, points, state.radius)
+    return _with_arm(state, times, points)
+
+
+def _with_arm(state: ForecastState, times, hands) -> Prediction:
+    """The hands (S, M, 3) as they are, or with each particle's forearm and upper arm
+    from the arm model, the shoulder leaning after a hand out of reach."""
+    if state.arm is None or state.shoulder is None:
+        return Prediction(state.t0, times, hands, state.radius)
+    arm = state.arm
+    shoulders = arm.shoulder_for(state.shoulder, hands)
+    chain = arm.chain(shoulders, arm.elbow(shoulders, hands, state.swivel), hands)
+    return Prediction(state.t0, times, chain, arm.radii(state.radius, state.elbow_error), arm.parts)
 
 
 def _free(state: ForecastState, dt: float, n_steps: int, m: int, gen) -> np.ndarray:

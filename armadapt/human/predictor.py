@@ -24,9 +24,13 @@ from ..errors import ArmadaptError, InputError
 from ..prediction import Prediction
 from .belief import BeliefTracker, TransitionModel
 from .forecast import ForecastState, forecast
+from .arm import ArmModel
 from .goals import Arrival, Departure, GoalComponent, GoalTracker, IncrementalGMM
 from .kalman import HandFilter
 
+MARKER_STALE = 0.5  # s: an elbow or shoulder marker older than this is not used
+SHOULDER_SMOOTHING = 0.3  # share of a new shoulder sample in its low-pass filter
+TRACKED_SWIVEL_STD = 0.08  # rad: how far the swivel may drift over a forecast once measured
 FORMAT_NAME = "armadapt.human"
 FORMAT_VERSION = 1
 
@@ -52,8 +56,17 @@ class HumanPredictor:
 
     def __init__(self, filter: HandFilter | None = None, goals: GoalTracker | None = None,
                  belief: BeliefTracker | None = None, transitions: TransitionModel | None = None,
-                 params: PredictorParams | None = None, seed: int = 0):
+                 params: PredictorParams | None = None, seed: int = 0, *, arm: ArmModel | None = None,
+                 shoulder=None):
         self.filter = filter or HandFilter()
+        self.arm = arm if arm is not None else ArmModel()
+        if not isinstance(self.arm, ArmModel):
+            raise InputError(f"arm must be an armadapt ArmModel, got {type(arm).__name__}")
+        self.seat_shoulder = None if shoulder is None else _check_marker(shoulder, "shoulder")
+        if self.seat_shoulder is not None and not np.all(np.isfinite(self.seat_shoulder)):
+            raise InputError(f"the seated shoulder must be finite, got {shoulder!r}")
+        self._shoulder_seen: tuple[float, np.ndarray] | None = None  # (time, filtered shoulder marker)
+        self._swivel_seen: tuple[float, float] | None = None  # (time, swivel measured from the elbow marker)
         self.goal_tracker = goals or GoalTracker()
         self.belief_tracker = belief or BeliefTracker()
         self.transitions = transitions or TransitionModel()
@@ -110,12 +123,17 @@ class HumanPredictor:
         return self.belief_tracker.belief
 
     # ---------------------------------------------------------------- observe
-    def observe(self, t: float, p) -> None:
+    def observe(self, t: float, p, *, elbow=None, shoulder=None) -> None:
         """Take one wrist sample: time ``t`` (s, strictly increasing) and position ``p``
-        (3,) in m; any NaN in ``p`` means the marker was lost for this sample."""
+        (3,) in m; any NaN in ``p`` means the marker was lost for this sample. ``elbow``
+        and ``shoulder`` (3,) are the same arm's other markers where they are tracked
+        (None: not tracked or no new sample; NaN: lost)."""
         t = _check_time(t, self._last_t)
         p = _check_point(p)
+        elbow = None if elbow is None else _check_marker(elbow, "elbow")
+        shoulder = None if shoulder is None else _check_marker(shoulder, "shoulder")
         self._last_t = t
+        self.observe_arm(t, p, elbow, shoulder)
         self.n_observations += 1
         prev_time = self.filter.time
         if not self.filter.update(t, p) and not self.filter.initialized:
@@ -129,6 +147,47 @@ class HumanPredictor:
         if self._ids and self.moving and 0.0 < dt < 0.5:
             pos, vel = self.filter.position, self.filter.velocity
             self.belief_tracker.update(self._goal_means, pos - vel * dt, pos, self.filter.speed, dt, self._spread)
+
+    def observe_arm(self, t: float, wrist, elbow=None, shoulder=None) -> None:
+        """Keep the shoulder marker (low-pass filtered) and the swivel the elbow marker
+        shows (part of :meth:`observe`; alone, what a control loop whose predictor learns
+        elsewhere calls)."""
+        if shoulder is not None and np.all(np.isfinite(shoulder)):
+            if self._shoulder_seen is None or t - self._shoulder_seen[0] > MARKER_STALE:
+                self._shoulder_seen = (t, shoulder.copy())
+            else:
+                self._shoulder_seen = (t, self._shoulder_seen[1] + SHOULDER_SMOOTHING * (shoulder
+                                                                                         - self._shoulder_seen[1]))
+        base = self.shoulder_now(t)
+        if elbow is not None and base is not None and np.all(np.isfinite(elbow)) and np.all(np.isfinite(wrist)):
+            self._swivel_seen = (t, self.arm.swivel_of(self.arm.shoulder_for(base, wrist), elbow, wrist))
+
+    def shoulder_now(self, t: float | None = None) -> np.ndarray | None:
+        """The shoulder (3,): its marker if seen within ``MARKER_STALE`` s, else the seated
+        one; None when neither is known (the forecast is then the hand alone)."""
+        t = self._last_t if t is None else t
+        if self._shoulder_seen is not None and t - self._shoulder_seen[0] <= MARKER_STALE:
+            return self._shoulder_seen[1]
+        return self.seat_shoulder
+
+    def arm_now(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+        """(shoulder, elbow, wrist, elbow error in m) of the filtered arm now, or None
+        without a shoulder. The elbow uses the swivel its marker showed (if recent)."""
+        shoulder = self.shoulder_now()
+        if shoulder is None or not self.filter.initialized:
+            return None
+        wrist = self.filter.position
+        swivel, error = self._swivel(self._last_t, shoulder, wrist)
+        shoulder = self.arm.shoulder_for(shoulder, wrist)
+        return shoulder, self.arm.elbow(shoulder, wrist, swivel), wrist, error
+
+    def _swivel(self, t: float, shoulder, wrist) -> tuple[float, float]:
+        """(swivel in rad, elbow error in m): measured if the elbow was seen lately, else
+        the model's natural swivel with its spread."""
+        if self._swivel_seen is not None and t - self._swivel_seen[0] <= MARKER_STALE:
+            return self._swivel_seen[1], self.arm.elbow_error(shoulder, wrist) * TRACKED_SWIVEL_STD \
+                / self.arm.swivel_std
+        return self.arm.swivel, self.arm.elbow_error(shoulder, wrist)
 
     def _on_arrival(self, event: Arrival) -> None:
         gid = self._ids[event.goal] if event.goal is not None and event.goal < len(self._ids) else None
@@ -209,6 +268,10 @@ class HumanPredictor:
         par = self.params
         common = dict(omega=0.0, accel_std=par.accel_std, dwell_sigma=par.dwell_sigma,
                       velocity_spread=par.velocity_spread, arrive_radius=par.arrive_radius, substeps=par.substeps)
+        shoulder = self.shoulder_now(t0)
+        if shoulder is not None:
+            swivel, error = self._swivel(t0, shoulder, p0)
+            common.update(arm=self.arm, shoulder=np.array(shoulder), swivel=swivel, elbow_error=error)
         if not self._ids:
             empty = np.zeros((0, 3))
             return ForecastState(t0, p0, v0, radius, empty, np.zeros((0, 3, 3)), np.zeros(0), np.zeros((0, 0)),
@@ -238,6 +301,8 @@ class HumanPredictor:
                     "min_std": gmm.min_std, "new_threshold": gmm.new_threshold, "min_support": gmm.min_support,
                     "lifetime": gmm.lifetime},
             "transitions": self.transitions.to_dict(),
+            "arm": self.arm.to_dict(),
+            "shoulder": None if self.seat_shoulder is None else self.seat_shoulder.tolist(),
             "history": list(self.history),
             "reach_timing": self._reach.to_dict(),
             "filter": self.filter.state_dict(),
@@ -275,6 +340,8 @@ class HumanPredictor:
             gmm.components.append(GoalComponent(int(c["id"]), np.array(c["mean"], dtype=float), cov,
                                                 float(c["support"]), int(c["born"]), float(c["dwell_total"]),
                                                 int(c["dwell_count"])))
+        kwargs.setdefault("arm", ArmModel.from_dict(doc["arm"]) if "arm" in doc else None)
+        kwargs.setdefault("shoulder", doc.get("shoulder"))  # models saved before the arm have neither
         pred = cls(filter=HandFilter(**doc["filter"]), goals=GoalTracker(gmm=gmm),
                    transitions=TransitionModel.from_dict(doc["transitions"]), **kwargs)
         pred.history = [int(h) for h in doc["history"]]
@@ -345,6 +412,13 @@ def _check_time(t, last: float) -> float:
     if t <= last:
         raise InputError(f"observation time {t} s is not after the previous one ({last} s): time must increase")
     return t
+
+
+def _check_marker(p, name: str) -> np.ndarray:
+    arr = np.asarray(p, dtype=float)
+    if arr.shape != (3,):
+        raise InputError(f"{name} position must have shape (3,), got {arr.shape}")
+    return arr
 
 
 def _check_point(p) -> np.ndarray:

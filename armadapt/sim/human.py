@@ -45,6 +45,16 @@ class HumanParams:
     dwell_sigma: float = 0.3  # log-sd of dwell times
     wait_step: float = 0.1  # s, how long a blocked person waits before looking again
     patience: float = 8.0  # s: after waiting this long the person reaches anyway
+    # the arm (None: the person is a hand alone); world frame, the person facing -x
+    shoulder: tuple[float, float, float] | None = None  # m, the working arm's shoulder when seated upright
+    upper_arm: float = 0.32  # m, shoulder to elbow
+    forearm: float = 0.26  # m, elbow to wrist
+    upper_arm_radius: float = 0.055  # m
+    forearm_radius: float = 0.04  # m
+    side: float = 1.0  # +1: the right arm (the elbow points to +y), -1: the left
+    elbow_out: float = 0.5  # how far the elbow points sideways rather than down (pole mix)
+    elbow_wobble: float = 0.25  # of the pole mix, slow variation over time
+    lean_start: float = 0.85  # share of the arm's length beyond which the torso leans after the hand
 
 
 @dataclass(frozen=True)
@@ -94,6 +104,9 @@ class SimulatedHuman:
         self.cycles_done = 0
         self._next_sample = 0.0
         self._dropping = False
+        # the arm's own stream, spawned without drawing: the wrist's stays as it was without an arm
+        self._arm_rng = np.random.default_rng(self.rng.bit_generator.seed_seq.spawn(1)[0])
+        self._wobble_phase = self._arm_rng.uniform(0.0, 2 * np.pi, 2)
 
     # ---------------------------------------------------------------- timeline
     def _stop_point(self, goal: str) -> np.ndarray:
@@ -189,6 +202,63 @@ class SimulatedHuman:
     def target(self, t: float) -> str:
         """The goal the hand is reaching for or resting at, at time ``t``."""
         return self.segment_at(t).goal
+
+    # -------------------------------------------------------------------- arm
+    @property
+    def has_arm(self) -> bool:
+        return self.params.shoulder is not None
+
+    def arm(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True (shoulder, elbow, wrist) at time ``t`` (m). The torso leans after a wrist
+        beyond ``lean_start`` of the arm's length, carrying the shoulder horizontally
+        (and a little down); the elbow solves the two-segment arm in the plane through
+        the shoulder-wrist line and a pole that mixes down with the arm's side."""
+        if not self.has_arm:
+            raise ValueError("this simulated person has no arm (HumanParams.shoulder is None)")
+        p = self.params
+        wrist = self.position(t)
+        seat = np.asarray(p.shoulder, dtype=float)
+        reach = wrist - seat
+        length = p.upper_arm + p.forearm
+        excess = max(float(np.linalg.norm(reach)) - p.lean_start * length, 0.0)
+        flat = np.array([reach[0], reach[1], 0.0])
+        shoulder = seat + excess * (flat / max(float(np.linalg.norm(flat)), 1e-9) - np.array([0.0, 0.0, 0.3]))
+        axis = wrist - shoulder
+        d = min(max(float(np.linalg.norm(axis)), abs(p.upper_arm - p.forearm) + 1e-6), length - 1e-6)
+        axis = axis / max(float(np.linalg.norm(axis)), 1e-9)
+        along = (p.upper_arm**2 - p.forearm**2 + d * d) / (2.0 * d)
+        off = np.sqrt(max(p.upper_arm**2 - along * along, 0.0))
+        mix = p.elbow_out * (1.0 + p.elbow_wobble * np.sin(0.7 * t + self._wobble_phase[0]))
+        pole = np.array([0.0, p.side * mix, -1.0])
+        pole = pole - (pole @ axis) * axis
+        pole /= max(float(np.linalg.norm(pole)), 1e-9)
+        return shoulder, shoulder + along * axis + off * pole, wrist
+
+    def arm_spheres(self, t: float, spacing: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+        """The true arm as dense spheres (centres (n, 3), radii (n,)) along the forearm
+        and the upper arm, ``spacing`` m apart (their union is the limb capsules to within
+        ``spacing^2 / (8 r)``); without the hand."""
+        p = self.params
+        shoulder, elbow, wrist = self.arm(t)
+        out, radii = [], []
+        for a, b, r in ((wrist, elbow, p.forearm_radius), (elbow, shoulder, p.upper_arm_radius)):
+            n = max(int(np.ceil(np.linalg.norm(b - a) / spacing)), 1) + 1
+            out.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+            radii.append(np.full(n, r))
+        return np.concatenate(out), np.concatenate(radii)
+
+    def observe_arm(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Wrist, elbow and shoulder markers at time ``t`` (each noisy or NaN when lost);
+        the wrist is :meth:`observe`'s."""
+        wrist = self.observe(t)
+        shoulder, elbow, _ = self.arm(t)
+        p = self.params
+        marks = []
+        for point in (elbow, shoulder):
+            lost = self._arm_rng.random() < p.dropout
+            marks.append(np.full(3, np.nan) if lost else point + self._arm_rng.normal(0.0, p.marker_noise / np.sqrt(3.0),
+                                                                                     3))
+        return wrist, marks[0], marks[1]
 
     def reaches(self, t_end: float | None = None) -> list[Segment]:
         """Every reach that has started (before ``t_end``)."""

@@ -13,8 +13,9 @@ def run_metrics(t, qd, separation, hand, margin, completed, human_wait, assembli
     """Metrics of one run (SI units).
 
     ``min_separation``: smallest distance between any robot link (mesh model) and the
-    hand sphere. ``time_in_margin``: time spent closer than ``margin``. ``contacts``:
-    how often the separation dropped to zero or below. ``robot_motions``: completed
+    person (the hand sphere and, for a person with an arm, the forearm and upper arm).
+    ``time_in_margin``: time spent closer than ``margin``. ``contacts``: how often that
+    separation dropped to zero or below. ``robot_motions``: completed
     motions; ``delivered``: those that ended with the tool within ``DELIVERY_TOLERANCE``
     of where they were taught to end (``arrivals``: :class:`~armadapt.adapter.Arrival`),
     ``end_error_max``: the largest such tool error (m). ``robot_idle``/``human_idle``:

@@ -20,6 +20,7 @@ from .. import __version__
 from ..adapter import Adapter
 from ..adapt.ssm import SpeedSeparationMonitor
 from ..errors import InputError
+from ..human.arm import ArmModel
 from ..human.predictor import HumanPredictor
 from ..output import limit_ratios
 from ..robot import Robot
@@ -42,7 +43,15 @@ def _robot(name: str) -> Robot:
 def human_params(scene: Scene) -> HumanParams:
     h = scene.human
     return HumanParams(rate=h.rate, marker_noise=h.marker_noise, dropout=h.dropout, reach_base=h.reach_base,
-                       reach_per_metre=h.reach_per_metre, dwell=dict(h.dwell))
+                       reach_per_metre=h.reach_per_metre, dwell=dict(h.dwell), shoulder=h.shoulder,
+                       upper_arm=h.upper_arm, forearm=h.forearm, upper_arm_radius=h.upper_arm_radius,
+                       forearm_radius=h.forearm_radius, side=1.0 if h.side == "right" else -1.0)
+
+
+def predictor_arm(scene: Scene) -> ArmModel:
+    """The predictor's own arm model for the scene's person: its default proportions, on
+    the working arm's side (it does not know the simulated person's lengths)."""
+    return ArmModel(side=1.0 if scene.human.side == "right" else -1.0)
 
 
 @functools.lru_cache(maxsize=32)
@@ -54,7 +63,7 @@ def _learned(scene_path: str, seed: int) -> dict:
 def learn_human(scene: Scene, seed: int) -> HumanPredictor:
     """The robot-free phase: the person does the task ``learning_cycles`` times."""
     human = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=seed)
-    predictor = HumanPredictor(seed=seed)
+    predictor = HumanPredictor(seed=seed, arm=predictor_arm(scene), shoulder=scene.human.shoulder)
     dt = 1.0 / scene.simulation.control_rate
     k = 0
     while human.cycles_done < scene.simulation.learning_cycles:
@@ -98,13 +107,22 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     recorded = None
     try:
         k = 0
+        markers = scene.human.markers
         while human.cycles_done <= cycles and k * dt < max_time:
             t = (k + 1) * dt
-            obs = human.observe(t)
-            cmd = adapter.step(t, obs)
+            if human.has_arm:
+                obs, elbow_obs, shoulder_obs = human.observe_arm(t)
+                cmd = adapter.step(t, obs, elbow=elbow_obs if "elbow" in markers else None,
+                                   shoulder=shoulder_obs if "shoulder" in markers else None)
+            else:
+                obs = human.observe(t)
+                cmd = adapter.step(t, obs)
             state["q"] = cmd.q
             true_hand = human.position(t)
-            rec.tick(t, cmd, true_hand, obs, _separation(robot, mesh, cmd.q, true_hand, scene.human.hand_radius))
+            to_hand = _separation(robot, mesh, cmd.q, true_hand[None], scene.human.hand_radius)
+            arm = human.arm(t) if human.has_arm else None
+            to_arm = _arm_separation(robot, mesh, cmd.q, arm, human.params) if arm is not None else np.inf
+            rec.tick(t, cmd, true_hand, obs, min(to_hand, to_arm), to_hand, arm)
             if adapter.last_prediction is not None and adapter.last_prediction is not recorded:
                 recorded = adapter.last_prediction
                 rec.replan(t, recorded, adapter.weights, adapter.motion)
@@ -119,6 +137,8 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
                           adapter.completed, waits, min(human.cycles_done, cycles), adapter.replan_times,
                           spec.replan_period, deviation_rms, deviation_ee, adapter.arrivals)
     metrics.update({f"{name}_ratio": value for name, value in limit_ratios(robot, arrays["q"], dt).items()})
+    metrics["min_separation_hand"] = float(arrays["separation_hand"].min())
+    metrics["contacts_hand"] = int(np.sum((arrays["separation_hand"][1:] <= 0) & (arrays["separation_hand"][:-1] > 0)))
     header = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
@@ -139,13 +159,24 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     return Run(header, arrays)
 
 
-def _separation(robot, mesh, q, hand, radius) -> float:
-    """Smallest distance of any link to the hand sphere: meshes when near, else capsules
-    (a lower bound that is already farther than ``NEAR``)."""
-    near = robot.capsule_clearance.nearest(q[None], hand[None], radius, 1, False).min
+def _separation(robot, mesh, q, centres, radii) -> float:
+    """Smallest distance of any link to spheres (the hand; the arm densely): meshes when
+    near, else capsules (a lower bound that is already farther than ``NEAR``)."""
+    near = robot.capsule_clearance.nearest(q[None], centres, radii, 1, False).min
     if near > NEAR:
         return float(near)
-    return float(mesh.clearance(q, hand[None], radius).min)
+    return float(mesh.clearance(q, centres, radii).min)
+
+
+def _arm_separation(robot, mesh, q, arm, params) -> float:
+    """Smallest distance of any link to the person's forearm and upper arm capsules:
+    the meshes (Coal) when the capsule model says they are near."""
+    shoulder, elbow, wrist = arm
+    best = np.inf
+    for a, b, r in ((wrist, elbow, params.forearm_radius), (elbow, shoulder, params.upper_arm_radius)):
+        near = robot.capsule_distance(q, a, b, r)
+        best = min(best, near if near > NEAR else mesh.capsule_distance(q, a, b, r, activation=NEAR))
+    return float(best)
 
 
 def _deviation(robot, motions, arrays) -> tuple[float, float]:
@@ -167,13 +198,14 @@ class _Recorder:
 
     def __init__(self, nq: int, n_weights: int):
         self.rows: dict[str, list] = {k: [] for k in ("t", "q", "qd", "phase", "motion", "status", "hand",
-                                                       "hand_obs", "separation")}
+                                                       "hand_obs", "separation", "separation_hand", "elbow",
+                                                       "shoulder")}
         self.replans: dict[str, list] = {k: [] for k in ("replan_t", "prediction_points", "plan_weights",
                                                           "plan_motion")}
         self.status_names: list[str] = []
         self.nq, self.n_weights = nq, n_weights
 
-    def tick(self, t, cmd, hand, obs, separation) -> None:
+    def tick(self, t, cmd, hand, obs, separation, separation_hand, arm) -> None:
         word = cmd.status.split(";")[0]
         if word not in self.status_names:
             self.status_names.append(word)
@@ -187,6 +219,9 @@ class _Recorder:
         r["hand"].append(hand)
         r["hand_obs"].append(obs)
         r["separation"].append(separation)
+        r["separation_hand"].append(separation_hand)
+        r["elbow"].append(np.full(3, np.nan) if arm is None else arm[1])
+        r["shoulder"].append(np.full(3, np.nan) if arm is None else arm[0])
 
     def replan(self, t, prediction, weights, motion) -> None:
         """A plan taken over at time ``t``, with the forecast it was planned against."""
