@@ -122,6 +122,9 @@ class BeliefTracker:
     def reset(self, prior: np.ndarray) -> None:
         """Start over from ``prior`` (e.g. the transition model when the hand arrives)."""
         p = np.asarray(prior, dtype=float)
+        if len(p) == 0:  # no goals learned yet: nothing to believe
+            self.log_belief = np.zeros(0)
+            return
         self.log_belief = np.log(self._floored(p / p.sum() if p.sum() > 0 else np.full(len(p), 1.0 / len(p))))
 
     def resize(self, keep: list[int | None]) -> None:

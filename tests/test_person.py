@@ -1,0 +1,231 @@
+"""The whole person: the arm model, the whole-arm forecast, the simulated person's arm,
+and an arm that lies across a link's path while the hand is far away."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import armadapt as aa
+from armadapt.adapt.ssm import SpeedSeparationMonitor
+from armadapt.errors import ArmadaptError
+from armadapt.human.arm import ArmModel
+from armadapt.prediction import Prediction
+from armadapt.scene import Scene
+from armadapt.sim.human import SimulatedHuman
+from armadapt.sim.runner import human_params, predictor_arm
+
+coordinate = st.floats(-0.6, 0.6, allow_nan=False)
+
+
+@settings(max_examples=80, deadline=None)
+@given(x=coordinate, y=coordinate, z=coordinate, swivel=st.floats(-3.0, 3.0))
+def test_the_elbow_keeps_both_segment_lengths_and_its_swivel(x, y, z, swivel):
+    arm = ArmModel()
+    shoulder = np.array([1.2, 0.2, 0.3])
+    wrist = shoulder + np.array([x, y, z])
+    d = np.linalg.norm(wrist - shoulder)
+    if not (abs(arm.upper - arm.forearm) + 0.01 < d < arm.upper + arm.forearm - 0.01):
+        return  # out of reach or folded: the lengths cannot both hold
+    elbow = arm.elbow(shoulder, wrist, swivel)
+    assert np.linalg.norm(elbow - shoulder) == pytest.approx(arm.upper, abs=1e-9)
+    assert np.linalg.norm(elbow - wrist) == pytest.approx(arm.forearm, abs=1e-9)
+    wrapped = np.angle(np.exp(1j * (arm.swivel_of(shoulder, elbow, wrist) - swivel)))
+    assert abs(wrapped) < 1e-6
+
+
+def test_a_right_elbow_swings_out_to_the_right():
+    """The person faces -x; a right arm reaching forward has its elbow to +y of the
+    shoulder-wrist line, a left arm's to -y."""
+    shoulder, wrist = np.array([1.2, 0.2, 0.3]), np.array([0.8, 0.2, 0.2])
+    right = ArmModel(side=1.0).elbow(shoulder, wrist)
+    left = ArmModel(side=-1.0).elbow(shoulder, wrist)
+    assert right[1] > 0.25 and left[1] < 0.15
+    assert right[2] < 0.3 and left[2] < 0.3  # and hang below the shoulder
+
+
+def test_the_spheres_cover_the_limb_capsules():
+    """Dense points of each limb capsule (axis and surface) lie inside some sphere."""
+    arm = ArmModel()
+    rng = np.random.default_rng(0)
+    shoulder, wrist = np.array([1.2, 0.2, 0.3]), np.array([0.85, 0.1, 0.15])
+    elbow = arm.elbow(shoulder, wrist)
+    chain, radii = arm.chain(shoulder, elbow, wrist), arm.radii(0.0)
+    for a, b, r in ((wrist, elbow, arm.forearm_radius), (elbow, shoulder, arm.upper_radius)):
+        axis = (b - a) / np.linalg.norm(b - a)
+        for t in np.linspace(0.0, 1.0, 101):
+            for _ in range(8):
+                off = rng.standard_normal(3)
+                off -= (off @ axis) * axis
+                point = a + t * (b - a) + r * off / np.linalg.norm(off)  # on the cylinder's surface
+                assert np.min(np.linalg.norm(chain - point, axis=1) - radii) <= 1e-9
+
+
+def test_a_whole_arm_prediction_keeps_its_shape_and_a_hand_only_one_still_builds():
+    hand = Prediction(0.0, [0.05, 0.1], np.zeros((2, 4, 3)), 0.08)
+    assert hand.points.shape == (2, 4, 1, 3) and hand.parts == ("hand",) and hand.hand.shape == (2, 4, 3)
+    arm = Prediction(0.0, [0.05, 0.1], np.zeros((2, 4, 7, 3)), np.arange(7) * 0.01, ArmModel().parts)
+    centres, radii = arm.spheres(1)
+    assert centres.shape == (28, 3) and np.allclose(radii[:7], np.arange(7) * 0.01)
+    assert arm.all_radii().shape == (56,) and arm.mean_chain().shape == (2, 7, 3)
+    with pytest.raises(ArmadaptError, match="one per sphere"):
+        Prediction(0.0, [0.05], np.zeros((1, 2, 7, 3)), [0.1, 0.2])
+    with pytest.raises(AttributeError):
+        arm.t0 = 3.0
+
+
+def _person(markers, seed=5):
+    scene = Scene.load("pick_place")
+    human = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=seed)
+    predictor = aa.HumanPredictor(arm=predictor_arm(scene), shoulder=scene.human.shoulder)
+    errors, covered = [], []
+    for k in range(2500):
+        t = (k + 1) * 0.01
+        wrist, elbow, shoulder = human.observe_arm(t)
+        predictor.observe(t, wrist, elbow=elbow if "elbow" in markers else None,
+                          shoulder=shoulder if "shoulder" in markers else None)
+        if k < 100:
+            continue
+        s, e, w, err = predictor.arm_now()
+        true_s, true_e, true_w = human.arm(t)
+        errors.append(np.linalg.norm(e - true_e))
+        chain, radii = predictor.arm.chain(s, e, w), predictor.arm.radii(0.0, err)
+        axis = np.concatenate([true_w + np.linspace(0, 1, 20)[:, None] * (true_e - true_w),
+                               true_e + np.linspace(0, 1, 20)[:, None] * (true_s - true_e)])
+        covered.append(np.all((np.linalg.norm(axis[:, None] - chain[None], axis=2) - radii).min(axis=1) <= 0))
+    return np.array(errors), np.mean(covered)
+
+
+def test_the_wrist_and_the_seat_place_the_arm_within_its_stated_error():
+    """Wrist marker only, the shoulder where the person sits: the predictor's elbow is
+    within 10 cm of the simulated person's (another arm model, other lengths), 7 cm
+    typically, and the true limbs' axes lie inside the widened spheres most of the time."""
+    errors, covered = _person(("wrist",))
+    assert np.median(errors) < 0.07 and errors.max() < 0.10
+    assert covered > 0.6
+
+
+def test_elbow_and_shoulder_markers_place_the_arm_to_a_few_centimetres():
+    errors, covered = _person(("wrist", "elbow", "shoulder"))
+    assert np.median(errors) < 0.02 and errors.max() < 0.035
+    assert covered == 1.0
+
+
+def test_the_forecast_carries_the_arm_and_follows_the_shoulder_marker():
+    predictor = aa.HumanPredictor(shoulder=[1.25, 0.18, 0.30])
+    for k in range(30):
+        predictor.observe(k * 0.01, [0.9, 0.1, 0.12], elbow=[1.05, 0.30, 0.02], shoulder=[1.20, 0.20, 0.33])
+    pred = predictor.predict(1.0, 0.05, 20, rng=0)
+    assert pred.points.shape == (20, 20, 7, 3) and pred.parts[0] == "hand"
+    shoulder_side = pred.points[:, :, -1]  # the upper-arm piece nearest the shoulder
+    assert np.linalg.norm(shoulder_side.mean(axis=(0, 1)) - [1.20, 0.20, 0.33]) < 0.12
+    hand_only = aa.HumanPredictor()
+    hand_only.observe(0.0, [0.9, 0.1, 0.12])
+    assert hand_only.predict(1.0, 0.05, 20, rng=0).n_parts == 1  # no shoulder known: the hand alone
+    saved = aa.HumanPredictor.from_dict(predictor.to_dict())
+    assert np.allclose(saved.seat_shoulder, [1.25, 0.18, 0.30]) and saved.arm == predictor.arm
+
+
+def test_bad_arm_markers_are_refused(panda):
+    predictor = aa.HumanPredictor()
+    with pytest.raises(ArmadaptError, match="elbow"):
+        predictor.observe(0.0, [1.0, 0.0, 0.3], elbow=[1.0, 0.0])
+    adapter = aa.Adapter(panda, Scene.load("pick_place").load_motions(), aa.HumanPredictor(), "temporal")
+    with pytest.raises(ArmadaptError, match="motion-capture frame"):
+        adapter.step(0.01, None, elbow=[1.0, 0.0, 0.3])
+    with pytest.raises(ArmadaptError, match="side"):
+        ArmModel(side=0.5)
+
+
+# ------------------------------------------------ an arm across a link's path
+def _arm_across(robot, promp):
+    """Shoulder, elbow and wrist of a person whose upper arm lies across the path of the
+    panda's wrist link (link7) part-way through the motion (the link's origin passes
+    through the middle of the upper arm), the arm bent within the model's reach, and
+    the hand at least 20 cm from every link over the whole motion (more than the hand's
+    radius and the margin): a hand-only view of the person sees nothing to avoid."""
+    q = promp.mean(np.linspace(0.0, 1.0, 201))
+    caps = robot.capsule_clearance
+    rng = np.random.default_rng(0)
+    best = (0.0, None)
+    for phase in (0.3, 0.45, 0.6):
+        x = robot.frame_placement(promp.mean([phase])[0], "panda_link7")[:3, 3]
+        ahead = robot.frame_placement(promp.mean([phase + 0.02])[0], "panda_link7")[:3, 3] - x
+        for _ in range(1500):
+            across = rng.standard_normal(3)
+            across -= (across @ ahead) / (ahead @ ahead) * ahead
+            across /= np.linalg.norm(across)
+            shoulder, elbow = x - 0.15 * across, x + 0.16 * across
+            fore = rng.standard_normal(3)
+            wrist = elbow + 0.27 * fore / np.linalg.norm(fore)
+            if not 0.2 < np.linalg.norm(wrist - shoulder) < 0.53:
+                continue
+            gap = caps.nearest(q, wrist[None], 0.0, 1, False).min
+            if gap > best[0]:
+                best = (gap, (shoulder, elbow, wrist))
+    assert best[0] > 0.20
+    return best[1]
+
+
+def _upper_arm_clearance(mesh, qs, shoulder, elbow, radius=0.055):
+    return min(mesh.capsule_distance(q, elbow, shoulder, radius) for q in qs)
+
+
+@pytest.mark.parametrize("mode", ["none", "spatial", "temporal", "hybrid"])
+def test_a_link_that_would_cross_the_upper_arm_is_kept_clear(panda, panda_mesh, mode):
+    """Wrist, elbow and shoulder markers; the hand 20+ cm from every link all along the
+    motion, the upper arm across the wrist link's path: the adaptive modes keep the
+    upper arm clear (mesh model, every command), mode none goes through it."""
+    motions = Scene.load("pick_place").load_motions()
+    promp = motions[0]
+    shoulder, elbow, wrist = _arm_across(panda, promp)
+    adapter = aa.Adapter(panda, [promp], aa.HumanPredictor(shoulder=shoulder), mode, repeat=False,
+                         deformer_options={"clock": "modelled"})
+    qs = []
+    dt = 0.01
+    for k in range(int(1.6 * promp.duration / dt)):
+        cmd = adapter.step((k + 1) * dt, wrist, elbow=elbow, shoulder=shoulder)
+        qs.append(cmd.q)
+    adapter.close()
+    clearance = _upper_arm_clearance(panda_mesh, qs[::2], shoulder, elbow)
+    if mode == "none":
+        assert clearance < 0.0  # it drives the link into the person's arm
+    else:
+        assert clearance > 0.02, clearance
+
+
+def test_the_monitor_does_not_slow_an_arm_moving_away():
+    ssm = SpeedSeparationMonitor()
+    assert ssm.approach_rate_cap(0.12, 0.5, -0.3, 5.0, 100.0, keep=0.1) == np.inf
+    cap = ssm.approach_rate_cap(0.40, 0.2, 0.6, 5.0, 100.0, keep=0.1)
+    assert 0.0 < cap < np.inf
+    # at the cap the protective distance is exactly the separation (ISO/TS 15066 with the
+    # stop the limits allow): v_h (T_r + T_s) + s r T_r + s B + keep = d
+    a, j, s, v_h, t_r = 5.0, 100.0, 0.6, 0.2, ssm.reaction_time
+    stop_time, stop_phase = cap / a + a / j, cap**2 / (2 * a) + cap * a / (2 * j)
+    assert v_h * (t_r + stop_time) + s * cap * t_r + s * stop_phase + 0.1 == pytest.approx(0.40, abs=1e-9)
+    assert ssm.approach_rate_cap(0.40, 0.2, 0.6, 5.0, 100.0, keep=0.45) == 0.0  # already too close
+
+
+def test_the_approach_speed_is_the_distance_derivative(panda):
+    """-d(distance)/d(phase) along dq, by finite differences, for random poses."""
+    rng = np.random.default_rng(4)
+    caps = panda.capsule_clearance
+    for _ in range(20):
+        q = rng.uniform(panda.lower, panda.upper)
+        dq = rng.standard_normal(panda.nq)
+        centres, radii = rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.0], (5, 3)), rng.uniform(0.0, 0.1, 5)
+        d, speed, _, _ = caps.approach(q, dq, centres, radii)
+        h = 1e-6
+        later = caps.nearest((q + h * dq)[None], centres, radii, 1, False).min
+        assert (later - d) / h == pytest.approx(-speed, abs=1e-3 * max(1.0, abs(speed)))
+
+
+def test_seen_as_a_hand_alone_the_same_arm_is_driven_into(panda, panda_mesh):
+    """The same person with no shoulder known (the hand alone, as before): slowing along
+    the path does not see the upper arm and the link goes into it."""
+    promp = Scene.load("pick_place").load_motions()[0]
+    shoulder, elbow, wrist = _arm_across(panda, promp)
+    with aa.Adapter(panda, [promp], aa.HumanPredictor(), "temporal", repeat=False) as adapter:
+        qs = [adapter.step((k + 1) * 0.01, wrist).q for k in range(int(1.6 * promp.duration / 0.01))]
+    assert _upper_arm_clearance(panda_mesh, qs[::2], shoulder, elbow) < 0.0
