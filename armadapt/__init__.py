@@ -15,6 +15,7 @@ from .clearance import Clearance, TrajectoryClearance
 from .demos import Demo, load_demos
 from .errors import ArmadaptError
 from .human.predictor import HumanPredictor
+from .obstacle import Obstacle
 from .prediction import Prediction
 from .promp import ProMP
 from .robot import Robot
@@ -29,6 +30,7 @@ __all__ = [
     "Clearance",
     "Demo",
     "HumanPredictor",
+    "Obstacle",
     "Prediction",
     "ProMP",
     "RBFBasis",

@@ -15,6 +15,10 @@ ended, so there are no gaps or jumps), and adapts it to the person:
 - ``"hybrid"``: deforms first; where the deformer finds no safe plan in time, or the
   path ahead is not clear, slows or stops along the current plan; resumes when clear.
 
+``obstacles`` (:class:`~armadapt.Obstacle`: boxes, spheres, cylinders, planes) are the
+cell's static shapes: deformations keep every link ``obstacle_margin`` (m) from them and
+temporal scaling stops before the plan would come closer.
+
 Real-time structure. ``step(t, hand)`` does only microseconds of work: it feeds a new
 marker sample to the predictor, advances the phase, evaluates the plan and passes it
 through the jerk-limited output (:class:`~armadapt.output.JerkLimitedOutput`, Ruckig).
@@ -57,6 +61,7 @@ from .adapt.ssm import SpeedSeparationMonitor
 from .basis import joint_state_at
 from .errors import InputError
 from .human.kalman import HandFilter
+from .obstacle import ObstacleSet
 from .output import JerkLimitedOutput
 from .promp import ProMP
 from .replan import Replanner, ReplanRequest, ReplanResult
@@ -127,7 +132,7 @@ class Adapter:
                  ssm: SpeedSeparationMonitor | None = SpeedSeparationMonitor(), threaded: bool = False,
                  block_on_handover: bool = False, lost_timeout: float = 0.3, repeat: bool = True,
                  patience: float = 2.0, prediction_seed: int = 0, late_after: float | None = None,
-                 handover_timeout: float = 1.0):
+                 handover_timeout: float = 1.0, obstacles=(), obstacle_margin: float = 0.02):
         if mode not in MODES:
             raise InputError(f"mode must be one of {MODES}, got {mode!r}")
         motions = [promp] if isinstance(promp, ProMP) else list(promp)
@@ -162,10 +167,12 @@ class Adapter:
         self.arrivals: list[Arrival] = []
         self.completed = 0
         self._worker = None
+        self.obstacles = tuple(ObstacleSet(obstacles).obstacles)  # checked here, before a worker starts
         if mode != "none":
             args = dict(robot=robot, motions=motions, dwells=self.dwells, mode=mode, margin=self.margin,
                         deformer_options=dict(deformer_options or {}), scaler_options=dict(scaler_options or {}),
-                        seed=int(prediction_seed))
+                        seed=int(prediction_seed), obstacles=self.obstacles,
+                        obstacle_margin=_number(obstacle_margin, "obstacle_margin"))
             if self.threaded:  # room for a result: its forecast's points, twice over, and the rest
                 points = 8 * 3 * self.n_particles * max(int(round(self.horizon / self.forecast_dt)), 1)
                 self._worker = ProcessWorker(args, result_capacity=2 * points + (1 << 20), predictor=predictor)
@@ -433,7 +440,9 @@ class Adapter:
                 desired = min(desired, self.rate, self._stop_cap(self.schedule.z_stop))
             if self.schedule.status == "escaping":
                 reasons |= Reason.MAKING_ROOM
-            if self._waited_enough(word):
+            if self.schedule.blocked:
+                reasons |= Reason.OBSTACLE  # nobody will move it: the arm waits, whatever the patience
+            elif self._waited_enough(word):
                 desired, word = nominal, Word.EXECUTING
                 reasons |= Reason.WAITED
         if self.plan_status == "deformed" and word is Word.EXECUTING:

@@ -19,6 +19,7 @@ import numpy as np
 from .adapt.spatial import SpatialDeformer
 from .adapt.temporal import RateSchedule, TemporalScaler
 from .human.forecast import ForecastState, forecast
+from .obstacle import ObstacleSet
 from .prediction import Prediction
 
 
@@ -65,13 +66,16 @@ class Replanner:
     """Deformers and scalers of every motion of a task, one replan at a time."""
 
     def __init__(self, robot, motions, dwells, mode: str, margin: float, deformer_options=None,
-                 scaler_options=None, seed: int = 0):
+                 scaler_options=None, seed: int = 0, obstacles=(), obstacle_margin: float = 0.02):
         spatial = mode in ("spatial", "hybrid")
         temporal = mode in ("temporal", "hybrid")
+        cell = ObstacleSet(obstacles)
         # each motion's end is kept clear for the dwell that follows it (a grasp or a release)
-        self.deformers = [SpatialDeformer(robot, p, margin=margin, hold=d, **(deformer_options or {}))
+        self.deformers = [SpatialDeformer(robot, p, margin=margin, hold=d, obstacles=cell,
+                                          obstacle_margin=obstacle_margin, **(deformer_options or {}))
                           for p, d in zip(motions, dwells, strict=True)] if spatial else None
-        self.scalers = [TemporalScaler(robot, p, margin=margin, hold=d, **(scaler_options or {}))
+        self.scalers = [TemporalScaler(robot, p, margin=margin, hold=d, obstacles=cell,
+                                       obstacle_margin=obstacle_margin, **(scaler_options or {}))
                         for p, d in zip(motions, dwells, strict=True)] if temporal else None
         self.rng = np.random.default_rng(seed)
         self._epoch = -1

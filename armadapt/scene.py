@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from ._io import data_dir, read_toml
-from .errors import ArmadaptError, SceneError
+from .errors import ArmadaptError, InputError, SceneError
+from .obstacle import Obstacle
 from .promp import ProMP
 
 
@@ -79,6 +80,7 @@ class Scene:
     human: HumanSpec
     adapter: AdapterSpec
     simulation: SimulationSpec
+    obstacles: tuple = ()  # armadapt.Obstacle: the cell's static shapes (world frame)
 
     @classmethod
     def load(cls, path) -> Scene:
@@ -112,6 +114,13 @@ class Scene:
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return (np.asarray(points, dtype=float) - self.base_position) @ rot
 
+    def robot_frame_obstacles(self) -> tuple:
+        """The scene's obstacles (given in the world frame) in the robot base frame."""
+        c, s = math.cos(self.base_yaw), math.sin(self.base_yaw)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return tuple(Obstacle(o.kind, o.size, rot.T @ o.rotation, self.to_robot_frame(o.position), o.name)
+                     for o in self.obstacles)
+
     def goals(self) -> dict:
         """The stations the person's task visits, in the robot base frame."""
         used = {g for step in self.human.task for g in step}
@@ -119,7 +128,7 @@ class Scene:
 
 
 _TOP = {"name", "description", "robot", "robot_base", "stations", "robot_motions", "robot_task", "human", "adapter",
-        "simulation"}
+        "simulation", "obstacles"}
 
 
 def _parse(path: Path, doc: dict) -> Scene:
@@ -168,8 +177,15 @@ def _parse(path: Path, doc: dict) -> Scene:
     robot = doc["robot"]
     if not isinstance(robot, str):
         fail("robot must be a shipped robot name (e.g. 'panda') or a robot TOML path")
+    obstacles = doc.get("obstacles", [])
+    if not isinstance(obstacles, list):
+        fail("obstacles must be a list of [[obstacles]] tables")
+    try:
+        obstacles = tuple(Obstacle.from_dict(o, f"obstacles[{k}]") for k, o in enumerate(obstacles))
+    except InputError as exc:
+        fail(str(exc))
     return Scene(path, str(doc.get("name", path.stem)), str(doc.get("description", "")), robot, base_position,
-                 base_yaw, stations, motion_files, tuple(sequence), dwell, human, adapter, simulation)
+                 base_yaw, stations, motion_files, tuple(sequence), dwell, human, adapter, simulation, obstacles)
 
 
 def _human(doc, stations, fail) -> HumanSpec:

@@ -41,6 +41,7 @@ class Reason(enum.Flag):
     WORKER_LATE = enum.auto()  # the replanner did not answer in time: come to rest
     WORKER_FAILED = enum.auto()  # the replanner raised or died: come to rest
     LIMITED = enum.auto()  # a command had to be corrected to stay inside the joint limits
+    OBSTACLE = enum.auto()  # a static obstacle is in the way of the plan: stopped before it
 
 
 _REASON_TEXT = {
@@ -52,6 +53,7 @@ _REASON_TEXT = {
     Reason.WORKER_LATE: "replanner late",
     Reason.WORKER_FAILED: "replanner failed",
     Reason.LIMITED: "command limited",
+    Reason.OBSTACLE: "obstacle in the way",
 }
 
 

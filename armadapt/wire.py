@@ -173,7 +173,7 @@ def encode_result(res: ReplanResult) -> bytes:
         w.num(-1.0)
         return w.bytes()
     kind = 0.0 if s.profile is None else (1.0 if type(s.profile) is Deceleration else 2.0)
-    w.num(kind, s.rate, s.max_rate, _code(s.status, SCHEDULE_STATUSES), _optional(s.z_stop))
+    w.num(kind, s.rate, s.max_rate, _code(s.status, SCHEDULE_STATUSES), _optional(s.z_stop), float(s.blocked))
     if kind == 1.0:
         w.num(*(getattr(s.profile, name) for name in _DECELERATION))
     elif kind == 2.0:
@@ -190,7 +190,7 @@ def decode_result(payload) -> ReplanResult:
     kind = r.num()
     schedule = None
     if kind >= 0:
-        rate, max_rate, word, z_stop = r.num(), r.num(), r.num(), r.num()
+        rate, max_rate, word, z_stop, blocked = r.num(), r.num(), r.num(), r.num(), r.num()
         profile = None
         if kind == 1.0:
             profile = Deceleration(*(r.num() for _ in _DECELERATION))
@@ -198,7 +198,7 @@ def decode_result(payload) -> ReplanResult:
             profile = Acceleration(*(r.num() for _ in _ACCELERATION))
         zs, rs = r.arr(), r.arr()
         schedule = RateSchedule(profile, None if zs is None else (zs, rs), rate, max_rate,
-                                _word(word, SCHEDULE_STATUSES), _back(z_stop))
+                                _word(word, SCHEDULE_STATUSES), _back(z_stop), blocked > 0.0)
     return ReplanResult(int(request_id), int(motion), weights, _word(status, DEFORMER_STATUSES), clearance, schedule,
                         None, seconds)
 

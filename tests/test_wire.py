@@ -57,19 +57,19 @@ def test_a_request_comes_out_as_it_went_in(k, seed, resting, has_forecast, phase
             assert got == value
 
 
-def _schedule(kind, status, z_stop, table):
+def _schedule(kind, status, z_stop, table, blocked=False):
     profile = {None: None, "decel": Deceleration(0.2, 0.6, 0.3, 25.0, 0.4, 0.1, 0.01),
                "accel": Acceleration(1.5, 0.01, 0.3, 1.2, 0.1)}[kind]
     tab = (np.linspace(0.2, 1.0, 256), np.linspace(0.0, 0.3, 256)) if table else None
-    return RateSchedule(profile, tab, 0.12, 0.3, status, z_stop)
+    return RateSchedule(profile, tab, 0.12, 0.3, status, z_stop, blocked)
 
 
 @settings(max_examples=60, deadline=None)
 @given(kind=st.sampled_from([None, "decel", "accel"]), status=st.sampled_from(SCHEDULE_STATUSES),
        z_stop=st.one_of(st.none(), st.floats(0, 1)), table=st.booleans(), with_schedule=st.booleans(),
-       deformer=st.sampled_from((None,) + DEFORMER_STATUSES), weights=st.booleans())
-def test_a_result_comes_out_as_it_went_in(kind, status, z_stop, table, with_schedule, deformer, weights):
-    schedule = _schedule(kind, status, z_stop, table) if with_schedule else None
+       deformer=st.sampled_from((None,) + DEFORMER_STATUSES), weights=st.booleans(), blocked=st.booleans())
+def test_a_result_comes_out_as_it_went_in(kind, status, z_stop, table, with_schedule, deformer, weights, blocked):
+    schedule = _schedule(kind, status, z_stop, table, blocked) if with_schedule else None
     res = ReplanResult(11, 2, np.arange(70.0) if weights else None, deformer, 0.07, schedule, None, 0.004)
     kind_out, out = decode_reply(encode_result(res))
     assert kind_out == "result"
@@ -81,7 +81,8 @@ def test_a_result_comes_out_as_it_went_in(kind, status, z_stop, table, with_sche
         assert out.schedule is None
         return
     s = out.schedule
-    assert (s.rate, s.max_rate, s.status, s.z_stop) == (schedule.rate, schedule.max_rate, status, z_stop)
+    assert (s.rate, s.max_rate, s.status, s.z_stop, s.blocked) == (schedule.rate, schedule.max_rate, status, z_stop,
+                                                                   blocked)
     assert s.profile == schedule.profile
     for phase in np.linspace(0.0, 1.0, 11):  # and it hands out the same rates
         assert s.rate_at(phase, 2.0) == schedule.rate_at(phase, 2.0)

@@ -213,7 +213,7 @@ def _sphere_distance(wa, wb, prim_r, start, stop, centre, radius):  # pragma: no
 
 
 @numba.njit(cache=True, nogil=True)
-def _shift(a0, b0, a1, b1, start, stop):  # pragma: no cover - compiled
+def capsule_shift(a0, b0, a1, b1, start, stop):  # pragma: no cover - compiled
     """Largest end point displacement of capsules ``start:stop`` between two placements."""
     out = 0.0
     for p in range(start, stop):
@@ -275,9 +275,9 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
             start, stop = body_start[b], body_start[b + 1]
             bc0, bc1, bc2 = place_body(rots[c, jt], origins[c, jt], prim_a, prim_b, start, stop, body_centre[b], ca, cb)
             place_body(rots[lo, jt], origins[lo, jt], prim_a, prim_b, start, stop, body_centre[b], fa, fb)
-            bound = _shift(ca, cb, fa, fb, start, stop)
+            bound = capsule_shift(ca, cb, fa, fb, start, stop)
             place_body(rots[hi, jt], origins[hi, jt], prim_a, prim_b, start, stop, body_centre[b], fa, fb)
-            bound = max(bound, _shift(ca, cb, fa, fb, start, stop)) + curve_coarse[b]
+            bound = max(bound, capsule_shift(ca, cb, fa, fb, start, stop)) + curve_coarse[b]
             for s in range(n_keep):
                 dist[s], index[s] = np.inf, -1
             body_nearest(ca, cb, prim_r, start, stop, bc0, bc1, bc2, body_radius[b], centers[j], radii[j],
@@ -303,7 +303,7 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                                             pa[k - lo], pb[k - lo])
                     pc[k - lo, 0], pc[k - lo, 1], pc[k - lo, 2] = x0, x1, x2
                     if k > lo:
-                        move[k - lo - 1] = _shift(pa[k - lo - 1], pb[k - lo - 1], pa[k - lo], pb[k - lo], start, stop)
+                        move[k - lo - 1] = capsule_shift(pa[k - lo - 1], pb[k - lo - 1], pa[k - lo], pb[k - lo], start, stop)
                 slack = np.inf
                 for k in range(lo, hi + 1):
                     near = 0.0

@@ -6,7 +6,8 @@
             continuous plan up to the end of the motion, also past the forecast horizon;
           - continuity (:mod:`~armadapt.adapt.continuity`) with the executed plan;
           - optionally the goal (:mod:`~armadapt.adapt.goal`): arrive where taught, at rest;
-          - link clearance (:mod:`~armadapt.adapt.clearance`): every link, between samples too.
+          - link clearance (:mod:`~armadapt.adapt.clearance`): every link, between samples too;
+          - optionally static obstacles (:mod:`~armadapt.adapt.obstacles`), likewise.
 
 ``D = diag(Sigma_w)^-1`` ("diag", the paper's default) or ``(Sigma_w + reg diag
 Sigma_w)^-1`` ("full"; the small ridge keeps directions the demos never varied possible
@@ -32,6 +33,7 @@ from .clearance import ClearanceState, LinkClearance
 from .continuity import Continuity
 from .goal import Goal
 from .limits import JointLimits
+from .obstacles import ObstacleClearance
 from .path import PathCheck
 from .rows import Rows
 
@@ -87,7 +89,8 @@ class DeformationProblem:
 
     def __init__(self, robot, promp, d_matrix, margin, phase, weights, prediction: Prediction, phase_rate, *,
                  n_waypoints=30, n_limit_samples=64, position_tol=1e-4, velocity_tol=1e-3, activation=0.3,
-                 hold=0.0, goal=None, goal_tol=None, rest=None, rows_per_window=2, target_slack=2e-3):
+                 hold=0.0, goal=None, goal_tol=None, rest=None, rows_per_window=2, target_slack=2e-3,
+                 obstacles=None):
         if not (np.isfinite(phase_rate) and phase_rate > 0):
             raise InputError(f"phase_rate must be positive, got {phase_rate}")
         w = np.asarray(weights, dtype=float)
@@ -104,7 +107,11 @@ class DeformationProblem:
         if goal_tol is not None:
             self.goal = Goal(promp, goal, goal_tol, np.zeros(self.nq) if rest is None else rest)
         self.link_clearance = LinkClearance(self.path, rows_per_window, target_slack)
-        self.pieces = [p for p in (self.limits, self.continuity, self.goal, self.link_clearance) if p is not None]
+        self.obstacles = None
+        if obstacles is not None:  # (ObstacleSet, margin, exempt pairs)
+            self.obstacles = ObstacleClearance(self.path, obstacles[0], obstacles[1], obstacles[2], activation)
+        self.pieces = [p for p in (self.limits, self.continuity, self.goal, self.link_clearance, self.obstacles)
+                       if p is not None]
         self.active = self._active_weights()
         self._projector = self._equality_projector()
 

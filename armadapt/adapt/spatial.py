@@ -44,8 +44,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..obstacle import ObstacleSet
 from .budget import CLOCKS, Clock
 from .goal import REST_SPEED, demonstrated_tolerance
+from .obstacles import exempt_pairs
 from .problem import DeformationProblem, Evaluation, objective_matrix
 from .qp import StepQP
 from .starts import candidates, ranked
@@ -105,7 +107,7 @@ class SpatialDeformer:
                  clock: str = "wall", init_from_demos: bool = True, rows_per_window: int = 2,
                  full_reg: float = 0.05, restarts: int = 4, polish: int = 3, gain_tolerance: float = 0.02,
                  hold: float = 0.0,
-                 goal_tolerance: float | str | None = GOAL_DEFAULT):
+                 goal_tolerance: float | str | None = GOAL_DEFAULT, obstacles=(), obstacle_margin: float = 0.02):
         if tuple(promp.joint_names) != tuple(robot.joint_names):
             raise InputError(f"the ProMP's joints {list(promp.joint_names)} are not the robot's "
                              f"{list(robot.joint_names)}")
@@ -138,6 +140,10 @@ class SpatialDeformer:
         self._taught_end = np.abs(promp.mean_velocity(np.array([1.0]))[0])  # rad per unit phase
         self._tolerances: dict[bytes, np.ndarray] = {}
         self.previous: np.ndarray | None = None  # the last plan this deformer returned
+        _check_positive(obstacle_margin, "obstacle_margin", allow_zero=True)
+        self.obstacles = obstacles if isinstance(obstacles, ObstacleSet) else ObstacleSet(obstacles)
+        self.obstacle_margin = float(obstacle_margin)
+        self.exempt = exempt_pairs(robot, promp, self.obstacles, self.obstacle_margin)
 
     # ------------------------------------------------------------ problem
     def goal_tolerances(self, goal) -> np.ndarray | None:
@@ -158,9 +164,11 @@ class SpatialDeformer:
         if goal is None:
             goal = self.mean_goal
         tol = self.goal_tolerances(goal) if self.goal_tolerance is not None else None
+        obstacles = (self.obstacles, self.obstacle_margin, self.exempt) if len(self.obstacles) else None
         return DeformationProblem(self.robot, self.promp, self.d_matrix, self.margin, phase, weights, prediction,
                                   phase_rate, hold=self.hold, goal=goal, goal_tol=tol,
-                                  rest=self._taught_end + REST_SPEED / phase_rate, **self.options)
+                                  rest=self._taught_end + REST_SPEED / phase_rate, obstacles=obstacles,
+                                  **self.options)
 
     # -------------------------------------------------------------- solve
     def solve(self, phase: float, weights, prediction, phase_rate: float, goal=None) -> Deformation:

@@ -48,7 +48,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..obstacle import ObstacleSet
 from ..prediction import Prediction
+from .obstacles import exempt_pairs, path_obstacle_slack
 from .path import PathCheck
 
 CHECKS = ("time-indexed", "conservative")
@@ -167,6 +169,7 @@ class RateSchedule:
     max_rate: float
     status: str
     z_stop: float | None
+    blocked: bool = False  # a static obstacle is what the arm stops for (it will not leave)
 
     def phase_rate(self, phase: float) -> float:
         """Phase velocity (1/s, >= 0) at ``phase``."""
@@ -214,7 +217,8 @@ class TemporalScaler:
     def __init__(self, robot, promp, margin: float = 0.10, gamma_opt: float = 15.0, eps_start: float = 0.1,
                  eps_stop: float = 0.1, check: str = "time-indexed", safety_distance: float = 0.03,
                  n_checks: int = 30, max_rate: float | None = None, stop_threshold: float = 2e-3,
-                 hold: float = 0.0, resume_band: float = 0.03, resume_after: float = 0.3):
+                 hold: float = 0.0, resume_band: float = 0.03, resume_after: float = 0.3, obstacles=(),
+                 obstacle_margin: float = 0.02):
         if check not in CHECKS:
             raise InputError(f"check must be one of {CHECKS}, got {check!r}")
         if not (0 < eps_start < 1 and 0 < eps_stop < 1):
@@ -233,6 +237,11 @@ class TemporalScaler:
             raise InputError(f"max_rate must be positive, got {max_rate}")
         self.stop_threshold = float(stop_threshold)
         self.hold = float(hold)  # s the arm rests at the end of the motion (kept clear too)
+        # static obstacles: slowing cannot go around them, but the arm stops before one
+        self.obstacles = obstacles if isinstance(obstacles, ObstacleSet) else ObstacleSet(obstacles)
+        self.obstacle_margin = float(obstacle_margin)
+        self.exempt = exempt_pairs(robot, promp, self.obstacles, self.obstacle_margin)
+        self.blocked = False  # the first conflict of the last check is a static obstacle
         self.resume_band, self.resume_after = float(resume_band), float(resume_after)
         self.reset()
 
@@ -274,7 +283,7 @@ class TemporalScaler:
         else:
             self._clear_since = None
         moving = self.rate > 0.5 * self.max_rate
-        if conflict is not None and moving and self._hand_coming(weights, prediction):
+        if conflict is not None and not self.blocked and moving and self._hand_coming(weights, prediction):
             # the hand is coming to where the arm is: stopping here is worse than going on
             # (a decision for an arm still under way; one at rest stays put)
             plan = self._plan_resume(weights)
@@ -333,7 +342,13 @@ class TemporalScaler:
         slack = check.clearance(weights, nearest=1).slack
         worst = slack.min(axis=1)
         bad = np.flatnonzero(worst < 0.0)
-        return (float(check.window[bad[0], 0]) if len(bad) else None), float(worst.min())
+        conflict = float(check.window[bad[0], 0]) if len(bad) else None
+        hit, spare = path_obstacle_slack(self.robot, self.promp, weights, phase, self.obstacles,
+                                         self.obstacle_margin, self.exempt)
+        self.blocked = hit is not None and (conflict is None or hit <= conflict)  # a static obstacle comes first
+        if self.blocked:
+            conflict = hit
+        return conflict, float(min(worst.min(), spare))
 
     def stop_phase(self, conflict: float, weights) -> float:
         """``conflict`` backed off by ``safety_distance`` of arm motion along the path."""
@@ -438,7 +453,7 @@ class TemporalScaler:
     def schedule(self) -> RateSchedule:
         """The current profile, frozen (for a control loop that evaluates it elsewhere)."""
         return RateSchedule(self._profile, self._table, self.rate, self.max_rate, self.status,
-                            self.last_plan.z_stop)
+                            self.last_plan.z_stop, self.blocked)
 
     def phase_rate(self, phase: float) -> float:
         """Phase velocity (1/s, >= 0) at ``phase`` under the current profile; the scaler

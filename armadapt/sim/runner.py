@@ -91,7 +91,7 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
                       deformer_options={"time_budget": spec.time_budget,
                                         "goal_tolerance": goal_option(spec.goal_tolerance), "clock": "modelled"},
                       ssm=SpeedSeparationMonitor() if spec.ssm else None, threaded=threaded,
-                      prediction_seed=seed)
+                      prediction_seed=seed, obstacles=scene.robot_frame_obstacles())
     goals = scene.goals()
     state = {"q": motions[0].mean([0.0])[0]}
 
