@@ -7,7 +7,9 @@
           - continuity (:mod:`~armadapt.adapt.continuity`) with the executed plan;
           - optionally the goal (:mod:`~armadapt.adapt.goal`): arrive where taught, at rest;
           - link clearance (:mod:`~armadapt.adapt.clearance`): every link, between samples too;
-          - optionally static obstacles (:mod:`~armadapt.adapt.obstacles`), likewise.
+          - optionally static obstacles (:mod:`~armadapt.adapt.obstacles`), likewise;
+          - optionally self-collision (:mod:`~armadapt.adapt.self_collision`): the
+            robot's SRDF pairs keep apart, likewise.
 
 ``D = diag(Sigma_w)^-1`` ("diag", the paper's default) or ``(Sigma_w + reg diag
 Sigma_w)^-1`` ("full"; the small ridge keeps directions the demos never varied possible
@@ -36,6 +38,7 @@ from .limits import JointLimits
 from .obstacles import ObstacleClearance
 from .path import PathCheck
 from .rows import Rows
+from .self_collision import SELF_ACTIVATION, SelfClearance
 
 
 def objective_matrix(promp, covariance: str, full_reg: float = 0.05) -> np.ndarray:
@@ -90,7 +93,7 @@ class DeformationProblem:
     def __init__(self, robot, promp, d_matrix, margin, phase, weights, prediction: Prediction, phase_rate, *,
                  n_waypoints=30, n_limit_samples=64, position_tol=1e-4, velocity_tol=1e-3, activation=0.3,
                  hold=0.0, goal=None, goal_tol=None, rest=None, rows_per_window=2, target_slack=2e-3,
-                 obstacles=None):
+                 obstacles=None, self_pairs=None):
         if not (np.isfinite(phase_rate) and phase_rate > 0):
             raise InputError(f"phase_rate must be positive, got {phase_rate}")
         w = np.asarray(weights, dtype=float)
@@ -110,8 +113,11 @@ class DeformationProblem:
         self.obstacles = None
         if obstacles is not None:  # (ObstacleSet, margin, exempt pairs)
             self.obstacles = ObstacleClearance(self.path, obstacles[0], obstacles[1], obstacles[2], activation)
-        self.pieces = [p for p in (self.limits, self.continuity, self.goal, self.link_clearance, self.obstacles)
-                       if p is not None]
+        self.self_collision = None
+        if self_pairs is not None and len(self_pairs):  # SelfPairs
+            self.self_collision = SelfClearance(self.path, self_pairs, min(activation, SELF_ACTIVATION))
+        self.pieces = [p for p in (self.limits, self.continuity, self.goal, self.link_clearance, self.obstacles,
+                                   self.self_collision) if p is not None]
         self.active = self._active_weights()
         self._projector = self._equality_projector()
 
@@ -179,6 +185,10 @@ class DeformationProblem:
                 step = np.asarray(trust).reshape(self.nq, -1).max(axis=1)
                 reach, cushion = lever @ moved, lever @ (2.0 * step) + 1e-3
                 states[p.name] = p.evaluate(w, jacobian, (near.clearance, reach, cushion))
+            elif p is self.self_collision and near is not None:
+                step = float(np.max(self.robot.displacement_bound @ (2.0 * np.asarray(trust).reshape(self.nq, -1)
+                                                                        .max(axis=1))))
+                states[p.name] = p.evaluate(w, jacobian, (near.states[p.name], near.weights, 2.0 * step + 1e-3))
             else:
                 states[p.name] = p.evaluate(w, jacobian)
         return Evaluation(w, states, self.objective(w))

@@ -50,6 +50,7 @@ from .goal import REST_SPEED, demonstrated_tolerance
 from .obstacles import exempt_pairs
 from .problem import DeformationProblem, Evaluation, objective_matrix
 from .qp import StepQP
+from .self_collision import self_pairs
 from .starts import candidates, ranked
 
 GOAL_DEFAULT = "demonstrated"
@@ -98,7 +99,10 @@ class SpatialDeformer:
     the tool, see :func:`~armadapt.adapt.goal.demonstrated_tolerance`), a number (rad,
     every joint), or None (the paper's free end). The goal is the ``goal`` passed to
     :meth:`solve`, else the ProMP's mean end. ``hold`` (s): the arm rests at the end of
-    the motion for that long, kept clear too.
+    the motion for that long, kept clear too. ``obstacles`` (the cell's static shapes)
+    are kept ``obstacle_margin`` away; the robot's self-collision pairs keep
+    ``self_margin`` (m; None: not checked), or no less than the demonstrations do
+    (:mod:`~armadapt.adapt.self_collision`).
     """
 
     def __init__(self, robot, promp, margin: float = 0.10, covariance: str = "diag", n_waypoints: int = 30,
@@ -107,7 +111,8 @@ class SpatialDeformer:
                  clock: str = "wall", init_from_demos: bool = True, rows_per_window: int = 2,
                  full_reg: float = 0.05, restarts: int = 4, polish: int = 3, gain_tolerance: float = 0.02,
                  hold: float = 0.0,
-                 goal_tolerance: float | str | None = GOAL_DEFAULT, obstacles=(), obstacle_margin: float = 0.02):
+                 goal_tolerance: float | str | None = GOAL_DEFAULT, obstacles=(), obstacle_margin: float = 0.02,
+                 self_margin: float | None = 0.01):
         if tuple(promp.joint_names) != tuple(robot.joint_names):
             raise InputError(f"the ProMP's joints {list(promp.joint_names)} are not the robot's "
                              f"{list(robot.joint_names)}")
@@ -144,6 +149,10 @@ class SpatialDeformer:
         self.obstacles = obstacles if isinstance(obstacles, ObstacleSet) else ObstacleSet(obstacles)
         self.obstacle_margin = float(obstacle_margin)
         self.exempt = exempt_pairs(robot, promp, self.obstacles, self.obstacle_margin)
+        self.self_pairs = None
+        if self_margin is not None:
+            _check_positive(self_margin, "self_margin", allow_zero=True)
+            self.self_pairs = self_pairs(robot, promp, float(self_margin), n_waypoints)
 
     # ------------------------------------------------------------ problem
     def goal_tolerances(self, goal) -> np.ndarray | None:
@@ -168,7 +177,7 @@ class SpatialDeformer:
         return DeformationProblem(self.robot, self.promp, self.d_matrix, self.margin, phase, weights, prediction,
                                   phase_rate, hold=self.hold, goal=goal, goal_tol=tol,
                                   rest=self._taught_end + REST_SPEED / phase_rate, obstacles=obstacles,
-                                  **self.options)
+                                  self_pairs=self.self_pairs, **self.options)
 
     # -------------------------------------------------------------- solve
     def solve(self, phase: float, weights, prediction, phase_rate: float, goal=None) -> Deformation:
