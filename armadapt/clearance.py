@@ -708,8 +708,11 @@ class MeshClearance:
 
 
 def _rotation_to(direction) -> np.ndarray:
-    """A rotation whose z axis is the unit vector ``direction`` (Coal's capsules lie on z)."""
+    """A rotation whose z axis is the unit vector ``direction`` (Coal's capsules lie on z);
+    the identity for a zero vector (a capsule of no length: a ball)."""
     z = np.asarray(direction, dtype=float)
+    if np.linalg.norm(z) < 1e-12:
+        return np.eye(3)
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x = np.cross(helper, z)
     x /= np.linalg.norm(x)

@@ -5,6 +5,8 @@ An :class:`Obstacle` is a solid convex shape in the world (robot base) frame:
 - ``Obstacle.box(size, position, rpy)``: full edge lengths ``size`` (m) along its axes;
 - ``Obstacle.sphere(radius, position)``;
 - ``Obstacle.cylinder(radius, length, position, rpy)``: axis along its z;
+- ``Obstacle.capsule(radius, length, position, rpy)``: a cylinder with round ends (axis
+  along z, ``length`` between the end centres), or ``Obstacle.capsule_between(a, b, r)``;
 - ``Obstacle.plane(point, normal)``: the half-space below the plane (``normal`` points
   out of the solid), e.g. a table top or a wall.
 
@@ -14,6 +16,9 @@ and a cylinder by golden-section search of the (convex) signed distance along th
 capsule's axis (:func:`capsule_distance`, compiled). The unit normal points from the
 robot into the obstacle and the witness point lies on the capsule's axis: for a rigid
 body ``-n^T J_p`` is the same there as on its surface.
+
+Each may carry its own ``margin`` (m) that every link keeps from it; None takes the
+caller's ``obstacle_margin`` (e.g. a person's torso keeps the person margin, a table 2 cm).
 
 Scene files list them as ``[[obstacles]]`` tables (see :meth:`Obstacle.from_dict`).
 """
@@ -28,7 +33,7 @@ import numpy as np
 
 from .errors import InputError
 
-KINDS = ("box", "sphere", "cylinder", "plane")
+KINDS = ("box", "sphere", "cylinder", "plane", "capsule")
 _CODE = {kind: i for i, kind in enumerate(KINDS)}
 _GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 
@@ -36,19 +41,25 @@ _GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 @dataclass(frozen=True, eq=False)
 class Obstacle:
     """A solid convex shape: ``kind``, ``size`` (box: 3 edge lengths; sphere: radius;
-    cylinder: radius and length; plane: none), ``rotation`` (3, 3) and ``position`` (3,)
-    of its frame in the world, and a ``name``."""
+    cylinder and capsule: radius and length; plane: none), ``rotation`` (3, 3) and
+    ``position`` (3,) of its frame in the world, a ``name``, and the ``margin`` (m) links
+    keep from it (None: the caller's); ``exempt_at_ends``: whether a taught motion may
+    start or end closer than that (see :func:`armadapt.adapt.obstacles.exempt_pairs`)."""
 
     kind: str
     size: tuple[float, ...]
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     name: str = ""
+    margin: float | None = None
+    # pairs the taught motion violates at its start or end are exempt (a base on its
+    # table, a gripper in its box); False for what must never be touched (a person)
+    exempt_at_ends: bool = True
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise InputError(f"obstacle {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}")
-        want = {"box": 3, "sphere": 1, "cylinder": 2, "plane": 0}[self.kind]
+        want = {"box": 3, "sphere": 1, "cylinder": 2, "plane": 0, "capsule": 2}[self.kind]
         size = tuple(float(s) for s in self.size)
         if len(size) != want or not all(math.isfinite(s) and s > 0 for s in size):
             raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} positive sizes (m), got {self.size!r}")
@@ -58,6 +69,9 @@ class Obstacle:
             raise InputError(f"obstacle {self.name!r}: rotation must be a proper 3x3 rotation matrix")
         if pos.shape != (3,) or not np.all(np.isfinite(pos)):
             raise InputError(f"obstacle {self.name!r}: position must be 3 finite numbers (m), got {self.position!r}")
+        if self.margin is not None and not (isinstance(self.margin, int | float) and math.isfinite(self.margin)
+                                            and self.margin >= 0):
+            raise InputError(f"obstacle {self.name!r}: margin must be a number >= 0 (m), got {self.margin!r}")
         rot.setflags(write=False)
         pos.setflags(write=False)
         object.__setattr__(self, "size", size)
@@ -78,6 +92,21 @@ class Obstacle:
         return cls("cylinder", (radius, length), rpy_matrix(rpy), np.asarray(position, dtype=float), name)
 
     @classmethod
+    def capsule(cls, radius: float, length: float, position, rpy=(0.0, 0.0, 0.0), name: str = "",
+                margin: float | None = None) -> Obstacle:
+        return cls("capsule", (radius, length), rpy_matrix(rpy), np.asarray(position, dtype=float), name, margin)
+
+    @classmethod
+    def capsule_between(cls, a, b, radius: float, name: str = "", margin: float | None = None) -> Obstacle:
+        """The capsule whose axis runs from ``a`` to ``b`` (m, world)."""
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        axis = b - a
+        length = float(np.linalg.norm(axis))
+        if not (np.all(np.isfinite(axis)) and length > 1e-9):
+            raise InputError(f"obstacle {name!r}: a capsule needs two distinct finite end points, got {a}, {b}")
+        return cls("capsule", (radius, length), _frame_with_z(axis / length), 0.5 * (a + b), name, margin)
+
+    @classmethod
     def plane(cls, point, normal, name: str = "") -> Obstacle:
         n = np.asarray(normal, dtype=float)
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
@@ -92,25 +121,41 @@ class Obstacle:
             raise InputError(f"{where} must be a table")
         kind, name = doc.get("kind"), str(doc.get("name", ""))
         allowed = {"box": {"size", "position", "rpy"}, "sphere": {"radius", "position"},
-                   "cylinder": {"radius", "length", "position", "rpy"}, "plane": {"point", "normal"}}
+                   "cylinder": {"radius", "length", "position", "rpy"}, "plane": {"point", "normal"},
+                   "capsule": {"radius", "length", "position", "rpy"}}
         if kind not in allowed:
             raise InputError(f"{where}: kind must be one of {KINDS}, got {kind!r}")
-        extra = set(doc) - allowed[kind] - {"kind", "name"}
+        extra = set(doc) - allowed[kind] - {"kind", "name", "margin"}
         if extra:
             raise InputError(f"{where}: unknown keys {sorted(extra)} for a {kind} (known: {sorted(allowed[kind])})")
         try:
-            if kind == "box":
-                return cls.box(_vec(doc["size"], where, "size"), _vec(doc["position"], where, "position"),
-                               _vec(doc.get("rpy", [0, 0, 0]), where, "rpy"), name)
-            if kind == "sphere":
-                return cls.sphere(_num(doc["radius"], where, "radius"), _vec(doc["position"], where, "position"), name)
-            if kind == "cylinder":
-                return cls.cylinder(_num(doc["radius"], where, "radius"), _num(doc["length"], where, "length"),
-                                    _vec(doc["position"], where, "position"),
-                                    _vec(doc.get("rpy", [0, 0, 0]), where, "rpy"), name)
-            return cls.plane(_vec(doc["point"], where, "point"), _vec(doc["normal"], where, "normal"), name)
+            shape = cls._shape_from_dict(kind, doc, where, name)
         except KeyError as exc:
             raise InputError(f"{where}: a {kind} needs {exc.args[0]!r}") from None
+        return shape.with_margin(_num(doc["margin"], where, "margin")) if "margin" in doc else shape
+
+    @classmethod
+    def _shape_from_dict(cls, kind: str, doc: dict, where: str, name: str) -> Obstacle:
+        if kind == "box":
+            return cls.box(_vec(doc["size"], where, "size"), _vec(doc["position"], where, "position"),
+                           _vec(doc.get("rpy", [0, 0, 0]), where, "rpy"), name)
+        if kind == "sphere":
+            return cls.sphere(_num(doc["radius"], where, "radius"), _vec(doc["position"], where, "position"), name)
+        if kind in ("cylinder", "capsule"):
+            return cls(kind, (_num(doc["radius"], where, "radius"), _num(doc["length"], where, "length")),
+                       rpy_matrix(_vec(doc.get("rpy", [0, 0, 0]), where, "rpy")),
+                       _vec(doc["position"], where, "position"), name)
+        return cls.plane(_vec(doc["point"], where, "point"), _vec(doc["normal"], where, "normal"), name)
+
+    def with_margin(self, margin: float | None, exempt_at_ends: bool | None = None) -> Obstacle:
+        """This shape, keeping ``margin`` (m) instead (and ``exempt_at_ends`` if given)."""
+        ends = self.exempt_at_ends if exempt_at_ends is None else bool(exempt_at_ends)
+        return Obstacle(self.kind, self.size, self.rotation, self.position, self.name, margin, ends)
+
+    def record(self) -> dict:
+        """Plain numbers for a run file's header (what playback draws)."""
+        return {"kind": self.kind, "size": list(self.size), "rotation": self.rotation.tolist(),
+                "position": self.position.tolist(), "name": self.name, "margin": self.margin}
 
     # ----------------------------------------------------------- geometry
     @property
@@ -119,10 +164,10 @@ class Obstacle:
 
     def params(self) -> np.ndarray:
         """(3,) sizes as the compiled distance takes them: box half-extents; sphere
-        radius; cylinder radius and half-length; plane nothing."""
+        radius; cylinder and capsule radius and half-length; plane nothing."""
         if self.kind == "box":
             return 0.5 * np.array(self.size)
-        if self.kind == "cylinder":
+        if self.kind in ("cylinder", "capsule"):
             return np.array([self.size[0], 0.5 * self.size[1], 0.0])
         return np.array(list(self.size) + [0.0] * (3 - len(self.size)))
 
@@ -132,6 +177,8 @@ class Obstacle:
             return math.inf
         if self.kind == "sphere":
             return self.size[0]
+        if self.kind == "capsule":
+            return self.size[0] + 0.5 * self.size[1]
         return float(np.linalg.norm(self.params()[:2] if self.kind == "cylinder" else self.params()))
 
     def distance(self, a, b, radius: float = 0.0) -> float:
@@ -160,6 +207,10 @@ class ObstacleSet:
 
     def __len__(self) -> int:
         return len(self.obstacles)
+
+    def margins_for(self, default: float) -> np.ndarray:
+        """(O,) the margin (m) each obstacle keeps: its own, else ``default``."""
+        return np.array([float(default) if o.margin is None else float(o.margin) for o in self.obstacles])
 
 
 def rpy_matrix(rpy) -> np.ndarray:
@@ -191,6 +242,36 @@ def _num(value, where, name) -> float:
 
 
 # ------------------------------------------------------------------ kernels
+@numba.njit(cache=True, nogil=True, inline="always")
+def dot3(x, y):  # pragma: no cover - compiled
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+
+
+@numba.njit(cache=True, nogil=True)
+def segment_points(p1, q1, p2, q2):  # pragma: no cover - compiled
+    """Parameters (s, t) in [0, 1] of the closest points ``p1 + s (q1 - p1)`` and
+    ``p2 + t (q2 - p2)`` of two segments (Ericson, Real-Time Collision Detection, 5.1.9)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = dot3(d1, d1), dot3(d2, d2), dot3(d2, r)
+    eps = 1e-18
+    if a <= eps and e <= eps:
+        return 0.0, 0.0
+    if a <= eps:
+        return 0.0, min(max(f / e, 0.0), 1.0)
+    c = dot3(d1, r)
+    if e <= eps:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    b = dot3(d1, d2)
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    if t > 1.0:
+        return min(max((b - c) / a, 0.0), 1.0), 1.0
+    return s, t
+
+
 @numba.njit(cache=True, nogil=True)
 def shape_sdf(kind, p, params):  # pragma: no cover - compiled
     """Signed distance of a point ``p`` (3,) in the shape's own frame."""
@@ -203,6 +284,9 @@ def shape_sdf(kind, p, params):  # pragma: no cover - compiled
     if kind == 2:  # cylinder: radius, half-length
         dr, dz = math.sqrt(p[0] * p[0] + p[1] * p[1]) - params[0], abs(p[2]) - params[1]
         return math.sqrt(max(dr, 0.0) ** 2 + max(dz, 0.0) ** 2) + min(max(dr, dz), 0.0)
+    if kind == 4:  # capsule: radius, half-length (end centres at z = -/+ half-length)
+        dz = max(abs(p[2]) - params[1], 0.0)
+        return math.sqrt(p[0] * p[0] + p[1] * p[1] + dz * dz) - params[0]
     return p[2]  # plane: the solid is z <= 0
 
 
@@ -216,6 +300,19 @@ def capsule_distance(a, b, radius, kind, rot, pos, params, normal, witness):  # 
     for r in range(3):
         la[r] = rot[0, r] * (a[0] - pos[0]) + rot[1, r] * (a[1] - pos[1]) + rot[2, r] * (a[2] - pos[2])
         lb[r] = rot[0, r] * (b[0] - pos[0]) + rot[1, r] * (b[1] - pos[1]) + rot[2, r] * (b[2] - pos[2])
+    if kind == 4:  # capsule: the closest points of the two axes, in closed form
+        lo_end, hi_end = np.zeros(3), np.zeros(3)
+        lo_end[2], hi_end[2] = -params[1], params[1]
+        t, s = segment_points(la, lb, lo_end, hi_end)
+        gap = lo_end + s * (hi_end - lo_end) - (la + t * (lb - la))
+        length = math.sqrt(dot3(gap, gap))
+        distance = length - params[0] - radius
+        if length < 1e-12:  # the axes meet: any direction across the obstacle's axis
+            gap[0], gap[1], gap[2], length = 1.0, 0.0, 0.0, 1.0
+        for r in range(3):
+            normal[r] = (rot[r, 0] * gap[0] + rot[r, 1] * gap[1] + rot[r, 2] * gap[2]) / length
+            witness[r] = a[r] + t * (b[r] - a[r])
+        return distance
     if kind == 3:
         t = 0.0 if la[2] <= lb[2] else 1.0
     elif kind == 1:

@@ -40,6 +40,13 @@ class HumanSpec:
     upper_arm_radius: float = 0.055  # m
     forearm_radius: float = 0.04  # m
     markers: tuple[str, ...] = ("wrist",)  # tracked: "wrist", and "elbow", "shoulder"
+    # the seated body (with a shoulder): a torso capsule below the neck and a head ball
+    body: bool = True
+    shoulder_width: float = 0.36  # m, shoulder to shoulder
+    torso_length: float = 0.45  # m, neck to seat along the torso's axis
+    torso_radius: float = 0.16  # m
+    neck: float = 0.25  # m, from the torso's top to the head's centre
+    head_radius: float = 0.11  # m
 
 
 @dataclass(frozen=True)
@@ -118,8 +125,42 @@ class Scene:
         """The scene's obstacles (given in the world frame) in the robot base frame."""
         c, s = math.cos(self.base_yaw), math.sin(self.base_yaw)
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return tuple(Obstacle(o.kind, o.size, rot.T @ o.rotation, self.to_robot_frame(o.position), o.name)
-                     for o in self.obstacles)
+        return tuple(Obstacle(o.kind, o.size, rot.T @ o.rotation, self.to_robot_frame(o.position), o.name, o.margin,
+                              o.exempt_at_ends) for o in self.obstacles)
+
+    def person_body(self) -> dict | None:
+        """The seated person's torso and head (world frame, m), or None without a
+        shoulder (or with ``human.body = false``): ``torso`` (bottom, top) of a capsule of
+        ``torso_radius`` whose top is the neck, half the shoulder width from the working
+        shoulder toward the body's middle; ``head``, a ball of ``head_radius``, ``neck``
+        above it. The person faces the robot base (horizontally)."""
+        h = self.human
+        if h.shoulder is None or not h.body:
+            return None
+        shoulder = np.asarray(h.shoulder, dtype=float)
+        facing = np.array([self.base_position[0] - shoulder[0], self.base_position[1] - shoulder[1], 0.0])
+        if np.linalg.norm(facing) < 1e-9:
+            facing = np.array([-1.0, 0.0, 0.0])
+        facing /= np.linalg.norm(facing)
+        right = np.array([facing[1], -facing[0], 0.0])  # facing x up
+        side = 1.0 if h.side == "right" else -1.0
+        up = np.array([0.0, 0.0, 1.0])
+        top = shoulder - side * 0.5 * h.shoulder_width * right
+        return {"torso": (top - h.torso_length * up, top), "torso_radius": h.torso_radius,
+                "head": top + h.neck * up, "head_radius": h.head_radius}
+
+    def person_obstacles(self) -> tuple:
+        """The person's torso and head (:meth:`person_body`) as obstacles in the robot base
+        frame that every link keeps the adapter's ``margin`` from, with no exemption at a
+        motion's ends (empty without a body)."""
+        body = self.person_body()
+        if body is None:
+            return ()
+        bottom, top = self.to_robot_frame(body["torso"][0]), self.to_robot_frame(body["torso"][1])
+        margin = self.adapter.margin
+        torso = Obstacle.capsule_between(bottom, top, body["torso_radius"], "person torso")
+        head = Obstacle.sphere(body["head_radius"], self.to_robot_frame(body["head"]), "person head")
+        return torso.with_margin(margin, exempt_at_ends=False), head.with_margin(margin, exempt_at_ends=False)
 
     def goals(self) -> dict:
         """The stations the person's task visits, in the robot base frame."""

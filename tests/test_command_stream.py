@@ -154,6 +154,7 @@ def test_the_documented_scaler_use_stops_short_of_a_parked_hand(panda, motions):
     assert closest > 0.0  # never touches the hand (capsules keep 10 cm; the mesh is inside them)
 
 
+@pytest.mark.timeout(300)  # a hang fails the test instead of stalling the suite
 @pytest.mark.parametrize("fault", ["raise", "hang", "die"])
 @pytest.mark.parametrize("block", [False, True])
 def test_a_failing_worker_is_reported_and_the_arm_comes_to_rest(panda, motions, fault, block):
@@ -168,12 +169,10 @@ def test_a_failing_worker_is_reported_and_the_arm_comes_to_rest(panda, motions, 
         hands = [np.array([1.5, 0.0, 0.3])] * 300
         cmds = [adapter.step((k + 1) * dt, h) for k, h in enumerate(hands[:80])]
         adapter._worker.inject(fault)
-        start = time.perf_counter()
         for k in range(80, 300):
             cmds.append(adapter.step((k + 1) * dt, hands[k]))
             if not block:
                 time.sleep(0.004)  # a real loop's period leaves the worker time to answer
-        assert time.perf_counter() - start < 120.0  # nothing hangs
         flags = Reason.WORKER_FAILED | Reason.WORKER_LATE
         assert any(c.status.reasons & flags for c in cmds[80:])
         assert_stream_ok(panda, cmds, dt)

@@ -21,6 +21,7 @@ SHAPES = {
     "cylinder": Obstacle.cylinder(0.1, 0.5, [0.1, 0.3, 0.3], [0.5, 0.0, 0.0]),
     "sphere": Obstacle.sphere(0.12, [0.2, 0.1, 0.4]),
     "plane": Obstacle.plane([0.0, 0.0, 0.05], [0.0, 0.3, 1.0]),
+    "capsule": Obstacle.capsule_between([0.1, -0.2, 0.3], [0.3, 0.4, 0.1], 0.09),
 }
 
 
@@ -99,11 +100,16 @@ def test_a_deformation_goes_around_a_box_it_would_go_through(panda, panda_mesh, 
     assert np.abs(qs[-1] - motion.mean([1.0])[0]).max() < 0.05  # it still arrives
 
 
-def test_the_obstacle_rows_are_the_distance_derivatives(panda, motion):
+@pytest.mark.parametrize("shape", ["box", "capsule"])
+def test_the_obstacle_rows_are_the_distance_derivatives(panda, motion, shape):
     """The rows' gradients ``dd/dq = -n^T J_p`` match finite differences of the body's
     distance to the obstacle at each kept sample outside it (inside a box the distance
-    has kinks: the rows carry a subgradient there)."""
+    has kinks: the rows carry a subgradient there); a capsule (a person's seated torso)
+    in closed form."""
     crate = _crate_on_the_path(panda, motion)
+    if shape == "capsule":
+        crate = Obstacle.capsule_between(crate.position - [0.0, 0.1, 0.05], crate.position + [0.0, 0.1, 0.05], 0.06,
+                                         margin=0.1)
     d = SpatialDeformer(panda, motion, obstacles=[crate], clock="modelled")
     piece = d.problem(0.0, motion.mu_w, FAR_AWAY, 1.0 / motion.duration).obstacles
     state = piece.evaluate(motion.mu_w, jacobian=True)

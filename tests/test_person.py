@@ -229,3 +229,69 @@ def test_seen_as_a_hand_alone_the_same_arm_is_driven_into(panda, panda_mesh):
     with aa.Adapter(panda, [promp], aa.HumanPredictor(), "temporal", repeat=False) as adapter:
         qs = [adapter.step((k + 1) * 0.01, wrist).q for k in range(int(1.6 * promp.duration / 0.01))]
     assert _upper_arm_clearance(panda_mesh, qs[::2], shoulder, elbow) < 0.0
+
+
+# ------------------------------------------------------------ the seated body
+def _scene_with(tmp_path, old: str, new: str) -> Scene:
+    text = Scene.load("pick_place").path.read_text()
+    assert old in text
+    path = tmp_path / "scene.toml"
+    path.write_text(text.replace(old, new).replace('"pick_place/', f'"{Scene.load("pick_place").path.parent}/pick_place/'))
+    return Scene.load(path)
+
+
+def test_the_seated_body_sits_beside_the_working_shoulder(tmp_path):
+    scene = Scene.load("pick_place")
+    body = scene.person_body()
+    shoulder = np.array(scene.human.shoulder)
+    bottom, top = body["torso"]
+    assert np.linalg.norm((top - shoulder)[:2]) == pytest.approx(0.18)  # half the shoulder width, inwards
+    assert top[2] == pytest.approx(shoulder[2]) and bottom[2] == pytest.approx(shoulder[2] - 0.45)
+    assert top[1] < shoulder[1]  # a right arm: the body's middle lies to its left (toward -y, facing the robot)
+    assert body["head"] == pytest.approx(top + [0.0, 0.0, 0.25])
+    torso, head = scene.person_obstacles()
+    assert torso.kind == "capsule" and torso.margin == scene.adapter.margin and head.kind == "sphere"
+    assert torso.distance(top, top, 0.0) == pytest.approx(-0.16)  # its axis ends at the neck
+    left = _scene_with(tmp_path, 'side = "right"', 'side = "left"').person_body()
+    assert left["torso"][1][1] > shoulder[1]
+    assert _scene_with(tmp_path, 'side = "right"', 'side = "right"\nbody = false').person_obstacles() == ()
+
+
+def test_a_link_keeps_the_person_margin_from_the_torso_not_the_cell_s(panda):
+    """A torso-like capsule with its own 10 cm margin and no exemption, standing up into
+    the tool's path: the deformation keeps 10 cm from it (dense, capsules), not the 2 cm
+    of the cell's obstacles."""
+    from armadapt.adapt.spatial import SpatialDeformer
+    from armadapt.obstacle import Obstacle
+
+    motion = Scene.load("pick_place").load_motions()[0]
+    tool = panda.tool_position(motion.mean([0.5])[0])
+    torso = Obstacle.capsule_between(tool - [0.0, 0.0, 0.25], tool - [0.0, 0.0, 0.05], 0.06, "torso", margin=0.1)
+    torso = torso.with_margin(0.1, exempt_at_ends=False)
+    far = Prediction.static([3.0, 3.0, 3.0], 0.08, 0.0, 1.5)
+    d = SpatialDeformer(panda, motion, obstacles=[torso], clock="modelled", time_budget=0.05)
+    result = d.solve(0.0, motion.mu_w, far, 1.0 / motion.duration)
+    caps = panda.capsule_clearance
+    qs = motion.trajectory(result.weights, np.linspace(0.0, 1.0, 400))
+    closest = min(torso.distance(a, b, r) for q in qs for a, b, r in zip(*caps.world_segments(q), caps.prim_r))
+    assert result.status == "deformed" and closest >= 0.1 - 1e-3
+
+
+def test_the_simulated_torso_leans_with_the_shoulder_and_counts_in_the_separation(panda):
+    from armadapt.sim.runner import _body_separation
+
+    scene = Scene.load("pick_place")
+    goals = scene.goals()
+    human = SimulatedHuman(goals, scene.human.task, human_params(scene), rng=3)
+    seat = np.array(scene.human.shoulder)
+    times = np.arange(0.0, 20.0, 0.05)
+    leans = [np.linalg.norm(human.arm(t)[0] - seat) for t in times]
+    t = times[int(np.argmax(leans))]
+    (bottom, top, _), (head, _) = human.body(t)
+    assert max(leans) > 0.01 and np.linalg.norm(top - seat) > np.linalg.norm(bottom - (seat - [0, 0.18, 0.45]))
+    assert head == pytest.approx(top + [0.0, 0.0, 0.25])
+    q = panda.home
+    tool = panda.tool_position(q)
+    inside = ((tool - [0, 0, 0.2], tool + [0, 0, 0.2], 0.1), (tool + [0, 0, 0.5], 0.05))
+    assert _body_separation(panda, panda, q, inside) < 0.0  # a torso around the tool: contact
+    assert _body_separation(panda, panda, q, None) == np.inf

@@ -227,3 +227,51 @@ def test_a_run_of_another_robot_is_refused_by_name(run, tmp_path):
     wrong = type(run)(run.header, dict(run.arrays, q=run["q"][:, :6]))
     with pytest.raises(RunFileError, match=r"run q has shape \(60, 6\), robot panda needs \(60, 7\)"):
         write_html(wrong, tmp_path / "out.html")
+
+
+def test_the_persons_arm_is_drawn_along_the_recorded_elbow_and_shoulder(panda):
+    """A run with an arm: forearm and upper-arm capsules whose frames start at the wrist
+    and the elbow and whose y axes point to the elbow and the shoulder, every step."""
+    from armadapt.sim.human import SimulatedHuman, HumanParams
+    from armadapt.scene import Scene
+
+    run = synthetic_run(panda)
+    human = SimulatedHuman(Scene.load("pick_place").goals(), [["B"], ["C"]], HumanParams(shoulder=(1.25, 0.18, 0.3)),
+                           rng=2)
+    arms = np.array([human.arm(t) for t in run["t"]])  # (F, 3, 3): shoulder, elbow, wrist
+    run.arrays.update(hand=arms[:, 2], elbow=arms[:, 1], shoulder=arms[:, 0])
+    window, _ = build_recording(run)
+    commands = [umsgpack.unpackb(c) for c in window.commands()]
+    clips = {a["path"][len(ROOT):]: {t["name"]: t for t in a["clip"]["tracks"]} for a in commands[-1]["animations"]}
+    for name, start, end in (("forearm", arms[:, 2], arms[:, 1]), ("upper_arm", arms[:, 1], arms[:, 0])):
+        track = clips[SceneObjects.limb_path(name)]
+        assert np.allclose(floats(track[".position"]["values"], 3), start, atol=1e-5)
+        for f in range(0, len(start), 9):
+            x, y, z, w = floats(track[".quaternion"]["values"], 4)[f]
+            axis = pin.Quaternion(w, x, y, z).toRotationMatrix()[:, 1]
+            along = (end[f] - start[f]) / np.linalg.norm(end[f] - start[f])
+            assert np.allclose(axis, along, atol=1e-4)
+    drawn = {c["path"][len(ROOT):] for c in commands if c["type"] == "set_object"}
+    assert any(p.startswith(SceneObjects.limb_path("forearm") + "/") for p in drawn)
+
+
+def test_the_cell_s_obstacles_and_the_seated_body_are_drawn_where_they_are(panda):
+    """Obstacles recorded in a run's header (a box of the cell, the person's torso and
+    head) are drawn at their poses: the capsule as a cylinder and two balls."""
+    from armadapt.obstacle import Obstacle
+    from armadapt.scene import Scene
+
+    run = synthetic_run(panda)
+    shelf = Obstacle.box((0.3, 0.2, 0.1), [0.4, -0.3, 0.05], [0.0, 0.0, 0.4], "shelf")
+    run.header["obstacles"] = [shelf.record()] + [o.record() for o in Scene.load("pick_place").person_obstacles()]
+    window, _ = build_recording(run)
+    commands = [umsgpack.unpackb(c) for c in window.commands()]
+    poses = {c["path"][len(ROOT):]: np.array(c["matrix"], dtype=float).reshape(4, 4).T
+             for c in commands if c["type"] == "set_transform"}
+    drawn = {c["path"][len(ROOT):] for c in commands if c["type"] == "set_object"}
+    for k, record in enumerate(run.header["obstacles"]):
+        node = f"{SceneObjects.OBSTACLES}/{k}"
+        assert np.allclose(poses[node][:3, 3], record["position"]) and np.allclose(poses[node][:3, :3],
+                                                                                   record["rotation"])
+    torso = f"{SceneObjects.OBSTACLES}/1/shape"
+    assert {torso + "/a", torso + "/b", torso + "/cylinder", f"{SceneObjects.OBSTACLES}/0/shape"} <= drawn

@@ -73,7 +73,10 @@ def test_run_files_round_trip(study, tmp_path):
     assert back.metrics == run.metrics and back.mode == "hybrid"
     for name in ("t", "q", "separation", "prediction_points", "plan_weights"):
         assert np.array_equal(back[name], run[name])
-    assert back["prediction_points"].shape[1:] == (15, 25, 3)  # every 2nd of 30 steps, 25 particles
+    # every 2nd of 30 steps; a whole-arm forecast keeps 10 particles' every sphere (hand, forearm, upper arm)
+    parts = len(back.header["forecast_radii"])
+    assert parts == 7 and back.header["forecast_radii"][0] >= back.header["forecast_radius"] > 0  # hand first
+    assert back["prediction_points"].shape[1:] == (15, 10 * parts, 3)
     assert set(back.metrics) >= {"min_separation", "time_in_margin", "contacts", "robot_motions", "robot_idle",
                                  "human_idle", "replan_median", "replan_p99"}
 

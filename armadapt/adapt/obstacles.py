@@ -1,4 +1,5 @@
-"""Constraint piece: every link keeps ``obstacle_margin`` from the cell's static obstacles.
+"""Constraint piece: every link keeps its margin from the cell's static obstacles
+(``obstacle_margin``, or an obstacle's own, e.g. the person margin from a seated torso).
 
 The same windows as the link clearance (:class:`~armadapt.adapt.path.PathCheck`): per
 window and (body, obstacle) pair a lower bound on the distance over the whole window,
@@ -53,7 +54,7 @@ class ObstacleClearance:
     def __init__(self, path: PathCheck, obstacles: ObstacleSet, margin: float, exempt: np.ndarray,
                  activation: float = 0.3, rows_per_window: int = 2):
         self.path, self.obstacles = path, obstacles
-        self.margin, self.activation = float(margin), float(activation)
+        self.margins, self.activation = obstacles.margins_for(margin), float(activation)
         self.exempt = np.ascontiguousarray(exempt, dtype=np.bool_)
         self.rows_per_window = int(rows_per_window)
         self.nq, self.n_basis = path.nq, path.n_basis
@@ -73,7 +74,7 @@ class ObstacleClearance:
                          caps.prim_a, caps.prim_b, caps.prim_r, caps.body_start, caps.body_joint, caps.body_centre,
                          caps.body_radius, o.codes, o.rotations, o.positions, o.params, o.bounding, self.exempt,
                          2 * SUBSAMPLES, SUBSAMPLES, half**2 / 8.0 * curvature, path.h_fine**2 / 8.0 * curvature,
-                         self.margin, self.activation, jacobian, slack, sample, infl, jac)
+                         self.margins, self.activation, jacobian, slack, sample, infl, jac)
         later = slack[1:]
         violation = float(max(0.0, -later.min())) if later.size else 0.0
         return ObstacleState(slack, sample, jac if jacobian else None, infl, violation)
@@ -110,8 +111,9 @@ class ObstacleClearance:
 
 def exempt_pairs(robot, promp, obstacles: ObstacleSet, margin: float, ends: float = 0.05,
                  samples: int = 11) -> np.ndarray:
-    """(B, O) bool: body-obstacle pairs the taught mean motion comes closer than
-    ``margin`` to within ``ends`` of its start or its end (module docstring)."""
+    """(B, O) bool: body-obstacle pairs the taught mean motion comes closer than their
+    margin to within ``ends`` of its start or its end (module docstring), for obstacles
+    that allow it (``exempt_at_ends``; never a person)."""
     caps = robot.capsule_clearance
     out = np.zeros((caps.n_bodies, len(obstacles)), dtype=np.bool_)
     if not len(obstacles):
@@ -123,15 +125,17 @@ def exempt_pairs(robot, promp, obstacles: ObstacleSet, margin: float, ends: floa
     _body_obstacle_min(q, chain.parent, chain.rot, chain.trans, chain.axis, chain.kind, chain.q_index, caps.prim_a,
                        caps.prim_b, caps.prim_r, caps.body_start, caps.body_joint, obstacles.codes,
                        obstacles.rotations, obstacles.positions, obstacles.params, d)
-    out[:] = d < margin
+    allowed = np.array([o.exempt_at_ends for o in obstacles.obstacles], dtype=np.bool_)
+    out[:] = (d < obstacles.margins_for(margin)[None, :]) & allowed[None, :]
     return out
 
 
 def path_obstacle_slack(robot, promp, weights, phase: float, obstacles: ObstacleSet, margin: float,
-                        exempt: np.ndarray, samples: int = 60) -> tuple[float | None, float]:
-    """(first phase from ``phase`` on where the plan comes closer than ``margin`` to an
-    obstacle, or None; the smallest slack in m) on ``samples`` phases (a temporal
-    scaler's check of the path it cannot change)."""
+                        exempt: np.ndarray, samples: int = 60, activation: float = 0.3) -> tuple[float | None, float]:
+    """(first phase from ``phase`` on where the plan comes closer than its margin
+    (``margin`` or the obstacle's own) to an obstacle, or None; the smallest slack in m)
+    on ``samples`` phases (a temporal scaler's check of the path it cannot change); a
+    slack above ``activation`` may be reported as that lower bound."""
     if not len(obstacles) or phase >= 1.0:
         return None, float("inf")
     z = np.linspace(phase, 1.0, samples)
@@ -139,9 +143,11 @@ def path_obstacle_slack(robot, promp, weights, phase: float, obstacles: Obstacle
     caps, chain = robot.capsule_clearance, robot.chain
     per = np.full((len(z),), np.inf)
     _config_obstacle_min(q, chain.parent, chain.rot, chain.trans, chain.axis, chain.kind, chain.q_index, caps.prim_a,
-                         caps.prim_b, caps.prim_r, caps.body_start, caps.body_joint, obstacles.codes,
-                         obstacles.rotations, obstacles.positions, obstacles.params, np.ascontiguousarray(exempt), per)
-    slack = per - margin
+                         caps.prim_b, caps.prim_r, caps.body_start, caps.body_joint, caps.body_centre,
+                         caps.body_radius, obstacles.codes, obstacles.rotations, obstacles.positions,
+                         obstacles.params, obstacles.bounding, obstacles.margins_for(margin),
+                         np.ascontiguousarray(exempt), activation, per)
+    slack = per
     bad = np.flatnonzero(slack < 0.0)
     return (float(z[bad[0]]) if len(bad) else None), float(slack.min())
 
@@ -162,19 +168,24 @@ def _body_distance(wa, wb, prim_r, start, stop, code, rot, pos, params, normal, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _far(bc0, bc1, bc2, body_r, code, rot, pos, params, bounding, activation):  # pragma: no cover - compiled
-    """Whether a body's bounding ball is farther than ``activation`` from a shape."""
+def _gap(bc0, bc1, bc2, body_r, code, rot, pos, bounding):  # pragma: no cover - compiled
+    """A lower bound on a body's distance to a shape from their bounding balls."""
     if code == 3:
         local_z = rot[0, 2] * (bc0 - pos[0]) + rot[1, 2] * (bc1 - pos[1]) + rot[2, 2] * (bc2 - pos[2])
-        return local_z - body_r > activation
-    gap = np.sqrt((bc0 - pos[0]) ** 2 + (bc1 - pos[1]) ** 2 + (bc2 - pos[2]) ** 2) - body_r - bounding
-    return gap > activation
+        return local_z - body_r
+    return np.sqrt((bc0 - pos[0]) ** 2 + (bc1 - pos[1]) ** 2 + (bc2 - pos[2]) ** 2) - body_r - bounding
+
+
+@numba.njit(cache=True, nogil=True)
+def _far(bc0, bc1, bc2, body_r, code, rot, pos, params, bounding, activation):  # pragma: no cover - compiled
+    """Whether a body's bounding ball is farther than ``activation`` from a shape."""
+    return _gap(bc0, bc1, bc2, body_r, code, rot, pos, bounding) > activation
 
 
 @numba.njit(cache=True, nogil=True)
 def _obstacle_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, body_start,
                      body_joint, body_centre, body_radius, codes, rots, poss, params, bounding, exempt, stride, half,
-                     curve_coarse, curve_fine, margin, activation, want_jac, out_slack, out_sample, out_infl,
+                     curve_coarse, curve_fine, margins, activation, want_jac, out_slack, out_sample, out_infl,
                      out_jac):  # pragma: no cover - compiled
     """Window bounds per (body, obstacle) (module docstring)."""
     n_fine, nj = q_fine.shape[0], parent.shape[0]
@@ -216,6 +227,7 @@ def _obstacle_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, pr
                                         bounding[o], activation):
                     continue
                 d = _body_distance(ca, cb, prim_r, start, stop, codes[o], rots[o], poss[o], params[o], best_n, best_x)
+                margin = margins[o]
                 sample, slack, infl = c, d - bound - margin, bound
                 if slack < 0.0 <= d - margin:  # the waypoint is clear, the window bound is not: the fine phases
                     if not placed:
@@ -273,8 +285,11 @@ def _body_obstacle_min(q, parent, rot, trans, axis, kind, q_index, prim_a, prim_
 
 @numba.njit(cache=True, nogil=True)
 def _config_obstacle_min(q, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, body_start, body_joint,
-                         codes, rots, poss, params, exempt, out):  # pragma: no cover - compiled
-    """``out[k]``: the smallest distance of any non-exempt body-obstacle pair at ``q[k]``."""
+                         body_centre, body_radius, codes, rots, poss, params, bounding, margins, exempt, activation,
+                         out):  # pragma: no cover - compiled
+    """``out[k]``: the smallest distance less its margin of any non-exempt body-obstacle
+    pair at ``q[k]``; a pair whose bounding balls are farther apart than ``activation``
+    gives that lower bound instead."""
     nj, n_prim = parent.shape[0], prim_r.shape[0]
     r_k, o_k = np.empty((nj, 3, 3)), np.empty((nj, 3))
     motion, local = np.empty((3, 3)), np.empty((3, 3))
@@ -284,8 +299,13 @@ def _config_obstacle_min(q, parent, rot, trans, axis, kind, q_index, prim_a, pri
         fk_one(q[k], parent, rot, trans, axis, kind, q_index, r_k, o_k, motion, local)
         for b in range(body_joint.shape[0]):
             jt, start, stop = body_joint[b], body_start[b], body_start[b + 1]
-            place_body(r_k[jt], o_k[jt], prim_a, prim_b, start, stop, np.zeros(3), wa, wb)
+            bc0, bc1, bc2 = place_body(r_k[jt], o_k[jt], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
             for o in range(codes.shape[0]):
-                if not exempt[b, o]:
-                    out[k] = min(out[k], _body_distance(wa, wb, prim_r, start, stop, codes[o], rots[o], poss[o],
-                                                        params[o], normal, witness))
+                if exempt[b, o]:
+                    continue
+                lower = _gap(bc0, bc1, bc2, body_radius[b], codes[o], rots[o], poss[o], bounding[o])
+                if lower > activation:
+                    out[k] = min(out[k], lower - margins[o])
+                    continue
+                out[k] = min(out[k], _body_distance(wa, wb, prim_r, start, stop, codes[o], rots[o], poss[o],
+                                                    params[o], normal, witness) - margins[o])

@@ -36,6 +36,7 @@ import numpy as np
 
 from ..clearance import distance_jacobian, place_body
 from ..kinematics import fk_one
+from ..obstacle import dot3, segment_points
 from ..prediction import Prediction
 from .path import FAR, SUBSAMPLES, PathCheck, capsule_shift
 from .rows import Rows, trust_per_joint
@@ -171,36 +172,6 @@ class SelfClearance:
 
 
 # ------------------------------------------------------------------ kernels
-@numba.njit(cache=True, nogil=True, inline="always")
-def _dot(x, y):  # pragma: no cover - compiled
-    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
-
-
-@numba.njit(cache=True, nogil=True)
-def segment_points(p1, q1, p2, q2):  # pragma: no cover - compiled
-    """Parameters (s, t) in [0, 1] of the closest points ``p1 + s (q1 - p1)`` and
-    ``p2 + t (q2 - p2)`` of two segments (Ericson, Real-Time Collision Detection, 5.1.9)."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
-    eps = 1e-18
-    if a <= eps and e <= eps:
-        return 0.0, 0.0
-    if a <= eps:
-        return 0.0, min(max(f / e, 0.0), 1.0)
-    c = _dot(d1, r)
-    if e <= eps:
-        return min(max(-c / a, 0.0), 1.0), 0.0
-    b = _dot(d1, d2)
-    denom = a * e - b * b
-    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
-    t = (b * s + f) / e
-    if t < 0.0:
-        return min(max(-c / a, 0.0), 1.0), 0.0
-    if t > 1.0:
-        return min(max((b - c) / a, 0.0), 1.0), 1.0
-    return s, t
-
-
 @numba.njit(cache=True, nogil=True)
 def _pair_distance(wa, wb, prim_r, a0, a1, b0, b1, normal, xa, xb):  # pragma: no cover - compiled
     """Signed distance of two placed bodies (capsules ``a0:a1`` and ``b0:b1``), with the
@@ -212,7 +183,7 @@ def _pair_distance(wa, wb, prim_r, a0, a1, b0, b1, normal, xa, xb):  # pragma: n
             ca = wa[p] + s * (wb[p] - wa[p])
             cb = wa[r] + t * (wb[r] - wa[r])
             gap = cb - ca
-            length = np.sqrt(_dot(gap, gap))
+            length = np.sqrt(dot3(gap, gap))
             d = length - prim_r[p] - prim_r[r]
             if d < best:
                 best = d

@@ -17,7 +17,7 @@ from ..scene import Scene
 from .runner import MODES, simulate
 
 TABLE = (
-    ("min_separation", "min sep arm [m]", "{:.3f}"),
+    ("min_separation", "min sep person [m]", "{:.3f}"),
     ("min_separation_hand", "min sep hand [m]", "{:.3f}"),
     ("time_in_margin", "in margin [s]", "{:.2f}"),
     ("contacts", "contacts", "{:.1f}"),

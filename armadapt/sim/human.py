@@ -55,6 +55,13 @@ class HumanParams:
     elbow_out: float = 0.5  # how far the elbow points sideways rather than down (pole mix)
     elbow_wobble: float = 0.25  # of the pole mix, slow variation over time
     lean_start: float = 0.85  # share of the arm's length beyond which the torso leans after the hand
+    # the seated body (with a shoulder): torso capsule and head, leaning with the shoulder
+    body: bool = True
+    half_shoulders: float = 0.18  # m, from the working shoulder to the torso's axis
+    torso_length: float = 0.45  # m, neck to seat
+    torso_radius: float = 0.16  # m
+    neck: float = 0.25  # m, torso top to head centre
+    head_radius: float = 0.11  # m
 
 
 @dataclass(frozen=True)
@@ -233,6 +240,20 @@ class SimulatedHuman:
         pole = pole - (pole @ axis) * axis
         pole /= max(float(np.linalg.norm(pole)), 1e-9)
         return shoulder, shoulder + along * axis + off * pole, wrist
+
+    def body(self, t: float) -> tuple[tuple[np.ndarray, np.ndarray, float], tuple[np.ndarray, float]] | None:
+        """True torso (bottom, top, radius) and head (centre, radius) at time ``t`` (m), or
+        None without them: the torso's top and the head move with the leaning shoulder,
+        its bottom stays on the seat."""
+        p = self.params
+        if not self.has_arm or not p.body:
+            return None
+        seat = np.asarray(p.shoulder, dtype=float)
+        lean = self.arm(t)[0] - seat
+        top = seat - np.array([0.0, p.side * p.half_shoulders, 0.0])  # the person faces -x: right is +y
+        bottom = top - np.array([0.0, 0.0, p.torso_length])
+        top = top + lean
+        return (bottom, top, p.torso_radius), (top + np.array([0.0, 0.0, p.neck]), p.head_radius)
 
     def arm_spheres(self, t: float, spacing: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
         """The true arm as dense spheres (centres (n, 3), radii (n,)) along the forearm

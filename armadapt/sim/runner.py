@@ -32,6 +32,7 @@ from .run import FORMAT_NAME, FORMAT_VERSION, Run
 MODES = ("none", "spatial", "temporal", "hybrid")
 PREDICTION_STEPS = slice(None, None, 2)  # every 2nd forecast step is recorded
 PREDICTION_PARTICLES = 25  # and the first 25 particles
+ARM_PARTICLES = 10  # of a whole-arm forecast: the first 10 particles' every sphere
 NEAR = 0.3  # m: closer than this (capsules), separations are measured on the meshes
 
 
@@ -45,7 +46,9 @@ def human_params(scene: Scene) -> HumanParams:
     return HumanParams(rate=h.rate, marker_noise=h.marker_noise, dropout=h.dropout, reach_base=h.reach_base,
                        reach_per_metre=h.reach_per_metre, dwell=dict(h.dwell), shoulder=h.shoulder,
                        upper_arm=h.upper_arm, forearm=h.forearm, upper_arm_radius=h.upper_arm_radius,
-                       forearm_radius=h.forearm_radius, side=1.0 if h.side == "right" else -1.0)
+                       forearm_radius=h.forearm_radius, side=1.0 if h.side == "right" else -1.0, body=h.body,
+                       half_shoulders=0.5 * h.shoulder_width, torso_length=h.torso_length,
+                       torso_radius=h.torso_radius, neck=h.neck, head_radius=h.head_radius)
 
 
 def predictor_arm(scene: Scene) -> ArmModel:
@@ -85,13 +88,14 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     motions = scene.load_motions()
     predictor = HumanPredictor.from_dict(_learned(str(scene.path), int(seed)), seed=seed)
     spec = scene.adapter
+    obstacles = scene.robot_frame_obstacles() + scene.person_obstacles()
     adapter = Adapter(robot, motions, predictor, mode, dwell=scene.dwell, margin=spec.margin,
                       replan_period=spec.replan_period, horizon=spec.horizon, forecast_dt=spec.forecast_dt,
                       n_particles=spec.n_particles,
                       deformer_options={"time_budget": spec.time_budget,
                                         "goal_tolerance": goal_option(spec.goal_tolerance), "clock": "modelled"},
                       ssm=SpeedSeparationMonitor() if spec.ssm else None, threaded=threaded,
-                      prediction_seed=seed, obstacles=scene.robot_frame_obstacles())
+                      prediction_seed=seed, obstacles=obstacles)
     goals = scene.goals()
     state = {"q": motions[0].mean([0.0])[0]}
 
@@ -122,6 +126,7 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
             to_hand = _separation(robot, mesh, cmd.q, true_hand[None], scene.human.hand_radius)
             arm = human.arm(t) if human.has_arm else None
             to_arm = _arm_separation(robot, mesh, cmd.q, arm, human.params) if arm is not None else np.inf
+            to_arm = min(to_arm, _body_separation(robot, mesh, cmd.q, human.body(t)))
             rec.tick(t, cmd, true_hand, obs, min(to_hand, to_arm), to_hand, arm)
             if adapter.last_prediction is not None and adapter.last_prediction is not recorded:
                 recorded = adapter.last_prediction
@@ -151,7 +156,11 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
         "motion_files": [str(scene.motion_files[name]) for name in scene.sequence],
         "margin": spec.margin,
         "hand_radius": scene.human.hand_radius,
+        "forearm_radius": scene.human.forearm_radius,
+        "upper_arm_radius": scene.human.upper_arm_radius,
         "forecast_radius": float(predictor.params.hand_radius),
+        "forecast_radii": rec.forecast_radii,
+        "obstacles": [o.record() for o in obstacles],  # the cell's and the person's seated body
         "status_names": rec.status_names,
         "stations": {k: v.tolist() for k, v in scene.stations.items()},
         "metrics": metrics,
@@ -174,6 +183,19 @@ def _arm_separation(robot, mesh, q, arm, params) -> float:
     shoulder, elbow, wrist = arm
     best = np.inf
     for a, b, r in ((wrist, elbow, params.forearm_radius), (elbow, shoulder, params.upper_arm_radius)):
+        near = robot.capsule_distance(q, a, b, r)
+        best = min(best, near if near > NEAR else mesh.capsule_distance(q, a, b, r, activation=NEAR))
+    return float(best)
+
+
+def _body_separation(robot, mesh, q, body) -> float:
+    """Smallest distance of any link to the person's torso capsule and head ball (inf
+    without them): the meshes when the capsule model says they are near."""
+    if body is None:
+        return np.inf
+    (bottom, top, torso_r), (head, head_r) = body
+    best = np.inf
+    for a, b, r in ((bottom, top, torso_r), (head, head, head_r)):
         near = robot.capsule_distance(q, a, b, r)
         best = min(best, near if near > NEAR else mesh.capsule_distance(q, a, b, r, activation=NEAR))
     return float(best)
@@ -203,6 +225,7 @@ class _Recorder:
         self.replans: dict[str, list] = {k: [] for k in ("replan_t", "prediction_points", "plan_weights",
                                                           "plan_motion")}
         self.status_names: list[str] = []
+        self.forecast_radii: list[float] = []  # of the recorded spheres of one particle (hand first)
         self.nq, self.n_weights = nq, n_weights
 
     def tick(self, t, cmd, hand, obs, separation, separation_hand, arm) -> None:
@@ -225,7 +248,10 @@ class _Recorder:
 
     def replan(self, t, prediction, weights, motion) -> None:
         """A plan taken over at time ``t``, with the forecast it was planned against."""
-        pts = prediction.hand[PREDICTION_STEPS, :PREDICTION_PARTICLES]
+        count = PREDICTION_PARTICLES if prediction.n_parts == 1 else ARM_PARTICLES
+        pts = prediction.points[PREDICTION_STEPS, :count]  # every sphere of the arm
+        pts = pts.reshape(pts.shape[0], -1, 3)
+        self.forecast_radii = [float(r) for r in prediction.radii]
         self.replans["replan_t"].append(t)
         self.replans["prediction_points"].append(pts.astype(np.float32))
         self.replans["plan_weights"].append(np.asarray(weights, dtype=float))

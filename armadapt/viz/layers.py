@@ -37,6 +37,7 @@ PLAN_COLOR = 0xFF8C1A
 NOMINAL_COLOR = 0x8A8A8A
 GOAL_COLOR = 0xE8B923
 HAND_COLOR = 0xE0A07A
+OBSTACLE_COLOR = 0x8A9BA8
 CAPSULE_COLOR = 0xB8C4D0
 
 
@@ -108,6 +109,18 @@ def _material(color: int, opacity: float = 1.0) -> mg.MeshLambertMaterial:
     return mg.MeshLambertMaterial(color=color)
 
 
+def limb_poses(start, end) -> tuple[np.ndarray, np.ndarray]:
+    """Frames (positions (F, 3), rotations (F, 3, 3)) at ``start`` (F, 3) whose y axis
+    points to ``end``: where a limb drawn along y from the origin lies."""
+    start, end = np.atleast_2d(start).astype(float), np.atleast_2d(end).astype(float)
+    y = end - start
+    y /= np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)
+    helper = np.where(np.abs(y[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]])
+    x = np.cross(y, helper)
+    x /= np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+    return start, np.stack([x, y, np.cross(x, y)], axis=2)
+
+
 def draw_capsule(node, a, b, radius: float, material) -> None:
     """A capsule from ``a`` to ``b`` (node frame, m) as a cylinder and two spheres."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
@@ -173,6 +186,19 @@ class SceneObjects:
 
     HAND = f"{ROOT}/hand"
     GOALS = f"{ROOT}/goals"
+    LIMBS = ("forearm", "upper_arm")  # the person's arm: wrist-elbow, elbow-shoulder
+
+    @staticmethod
+    def limb_path(name: str) -> str:
+        return f"{ROOT}/person/{name}"
+
+    def draw_limbs(self, vis, lengths, radii) -> None:
+        """The person's forearm and upper arm as capsules of fixed ``lengths`` and
+        ``radii`` (m), each in a frame whose origin is its start (wrist, elbow) and whose
+        y axis runs along it (see :func:`limb_poses`)."""
+        for name, length, radius in zip(self.LIMBS, lengths, radii, strict=True):
+            draw_capsule(vis[self.limb_path(name)], np.zeros(3), [0.0, float(length), 0.0], float(radius),
+                         _material(HAND_COLOR, 0.55))
 
     @staticmethod
     def trail_path(k: int) -> str:
@@ -238,6 +264,32 @@ class SceneObjects:
             vis[self.trail_path(k)].set_object(sphere, _material(HAND_COLOR, 0.6 * fade))
         if goals is not None:
             self.draw_goals(vis, goals)
+
+    OBSTACLES = f"{ROOT}/obstacles"
+
+    def draw_obstacles(self, vis, obstacles) -> None:
+        """The cell's static shapes and the person's seated body: ``obstacles`` are
+        :class:`~armadapt.Obstacle` objects or their records (:meth:`Obstacle.record`);
+        planes are left out (the table is drawn)."""
+        vis[self.OBSTACLES].delete()
+        for k, o in enumerate(obstacles):
+            rec = o.record() if hasattr(o, "record") else o
+            kind, size = rec["kind"], rec["size"]
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = np.asarray(rec["rotation"], dtype=float), np.asarray(rec["position"], dtype=float)
+            person = str(rec.get("name", "")).startswith("person")
+            material = _material(HAND_COLOR if person else OBSTACLE_COLOR, 0.5 if person else 0.7)
+            node = vis[f"{self.OBSTACLES}/{k}"]
+            node.set_transform(pose)
+            if kind == "box":
+                node["shape"].set_object(mg.Box(size), material)
+            elif kind == "sphere":
+                node["shape"].set_object(mg.Sphere(size[0]), material)
+            elif kind == "cylinder":  # three.js cylinders run along y, ours along z
+                node["shape"].set_object(mg.Cylinder(size[1], size[0]), material)
+                node["shape"].set_transform(mtf.rotation_matrix(np.pi / 2, [1.0, 0.0, 0.0]))
+            elif kind == "capsule":
+                draw_capsule(node["shape"], [0.0, 0.0, -0.5 * size[1]], [0.0, 0.0, 0.5 * size[1]], size[0], material)
 
     def draw_goals(self, vis, goals) -> None:
         vis[self.GOALS].delete()

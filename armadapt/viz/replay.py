@@ -33,6 +33,7 @@ from .layers import (
     Look,
     SceneObjects,
     clearance_bin,
+    limb_poses,
     line_object,
     points_object,
     set_camera,
@@ -90,6 +91,8 @@ class ReplayFrames:
     replan_end: np.ndarray  # (R,) s
     particles: list  # R arrays (N, 3)
     plans: list  # R joint trajectories (K, nq) or None
+    elbow: np.ndarray | None = None  # (F, 3) the person's elbow and shoulder (None: a hand alone)
+    shoulder: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -131,8 +134,13 @@ def replay_frames(run: Run, objects: SceneObjects, motions, forecast_steps: int 
     starts, ends = _replan_windows(np.asarray(run["replan_t"], dtype=float), t_all[-1])
     particles = [_particles(p, forecast_steps) for p in run["prediction_points"]]
     plans = _plans(run, motions, t_all)
+    elbow = shoulder = None
+    if "elbow" in run.arrays and np.isfinite(np.asarray(run["elbow"], dtype=float)).any():
+        elbow, _ = _filled(np.asarray(run["elbow"], dtype=float))
+        shoulder, _ = _filled(np.asarray(run["shoulder"], dtype=float))
+        elbow, shoulder = elbow[pick], shoulder[pick]
     return ReplayFrames(times, q, hand, seen, trail, body, colour, np.asarray(run["motion"], dtype=int)[pick],
-                        ~dwell, starts - t0, ends - t0, particles, plans)
+                        ~dwell, starts - t0, ends - t0, particles, plans, elbow, shoulder)
 
 
 def _replan_windows(replan_t: np.ndarray, t_end: float) -> tuple[np.ndarray, np.ndarray]:
@@ -191,8 +199,9 @@ def caption(run: Run) -> str:
         head += (f"\nmin separation {m.get('min_separation', float('nan')):.3f} m, "
                  f"{m.get('time_in_margin', 0.0):.2f} s inside the {run.header.get('margin', 0.1):.2f} m margin, "
                  f"{m.get('contacts', 0)} contacts, {m.get('robot_motions', 0)} robot motions")
-    return head + ("\ngreen: predicted hand particles, orange: plan ahead, grey: taught path, "
-                   "gold: learned goals, halo: link nearest the hand (green far, red near)")
+    return head + ("\ngreen: predicted particles of the hand (and arm), orange: plan ahead, grey: taught path, "
+                   "gold: learned goals, tan: the person's hand and arm, halo: link nearest the hand "
+                   "(green far, red near)")
 
 
 # ---------------------------------------------------------------------- HTML
@@ -208,10 +217,12 @@ def build_recording(run, *, collision: bool = False, forecast_steps: int | None 
     vis = meshcat.Visualizer(window=window)
     halos = {(int(b), int(k)) for b, k in zip(frames.halo_body, frames.halo_bin, strict=True) if b >= 0}
     objects.load(vis, goals=run["goals"], halos=halos)
+    objects.draw_obstacles(vis, run.header.get("obstacles", []))
     set_camera(vis)
     timeline = Timeline(frames.times, root=vis.path.lower())
     _animate_robot(vis, timeline, objects, frames)
     _animate_hand(vis, timeline, frames)
+    _animate_arm(vis, timeline, objects, frames, run)
     for body, k in sorted(halos):
         timeline.visible(objects.halo_path(body, k), (frames.halo_body == body) & (frames.halo_bin == k))
     _animate_replans(vis, timeline, objects, frames)
@@ -236,6 +247,20 @@ def _animate_hand(vis, timeline: Timeline, frames: ReplayFrames) -> None:
     for k in range(TRAIL):
         timeline.transform(SceneObjects.trail_path(k), frames.trail[:, k])
         timeline.visible(SceneObjects.trail_path(k), frames.hand_seen)
+
+
+def _animate_arm(vis, timeline: Timeline, objects: SceneObjects, frames: ReplayFrames, run) -> None:
+    """The person's forearm and upper arm, where the run recorded them."""
+    if frames.elbow is None:
+        return
+    limbs = ((frames.hand, frames.elbow), (frames.elbow, frames.shoulder))
+    lengths = [float(np.median(np.linalg.norm(b - a, axis=1))) for a, b in limbs]
+    radii = (float(run.header.get("forearm_radius", 0.04)), float(run.header.get("upper_arm_radius", 0.055)))
+    objects.draw_limbs(vis, lengths, radii)
+    for name, (a, b) in zip(objects.LIMBS, limbs, strict=True):
+        positions, rotations = limb_poses(a, b)
+        timeline.transform(objects.limb_path(name), positions, quaternions_xyzw(rotations))
+        timeline.visible(objects.limb_path(name), frames.hand_seen)
 
 
 def _window_keys(start: float, end: float) -> tuple[list[float], list[bool]]:
@@ -300,6 +325,7 @@ def play(run, *, speed: float = 1.0, collision: bool = False, open_browser: bool
     if own:
         viewer = Viewer(robot, collision=collision, goals=run["goals"], margin=objects.margin,
                         hand_radius=objects.look.hand_radius, zmq_url=zmq_url, open=open_browser)
+    viewer.set_obstacles(run.header.get("obstacles", []))
     try:
         if wait_for_browser:
             log(f"waiting for a browser at {viewer.url} ...")
@@ -323,9 +349,12 @@ def _stream(viewer, frames: ReplayFrames, speed: float, fps: float) -> None:
         r = int(np.searchsorted(frames.replan_start, frames.times[f], side="right")) - 1
         fresh = r >= 0 and frames.times[f] < frames.replan_end[r]
         replan = r if fresh else -1
+        arm = None
+        if frames.elbow is not None and frames.hand_seen[f]:
+            arm = (frames.shoulder[f], frames.elbow[f], frames.hand[f])
         viewer.show(frames.q[f], hand=frames.hand[f] if frames.hand_seen[f] else None,
                     prediction=frames.particles[replan] if replan >= 0 else None,
-                    plan=frames.plans[replan] if replan >= 0 else None, t=frames.times[f])
+                    plan=frames.plans[replan] if replan >= 0 else None, t=frames.times[f], arm=arm)
         if f == frames.n_frames - 1:
             return
         time.sleep(max(0.0, 1.0 / fps - (time.monotonic() - start - clock / speed)))

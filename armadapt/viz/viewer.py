@@ -27,7 +27,9 @@ import zmq
 
 from ..errors import ArmadaptError
 from .layers import N_BINS, PARTICLE_COLOR, PLAN_COLOR, TRAIL, TRAIL_SPACING, Look, SceneObjects, clearance_bin
-from .layers import line_object, points_object, set_camera, translation
+from .layers import limb_poses, line_object, points_object, set_camera, translation
+
+LIMB_RADII = (0.045, 0.06)  # m, forearm and upper arm as drawn live
 
 SERVER_TIMEOUT = 10.0  # s to wait for the meshcat server to answer
 
@@ -73,6 +75,7 @@ class Viewer:
         self._halo: str | None = None
         self._trail: deque = deque()
         self._prediction = self._plan = self._q = None
+        self._limb_lengths: tuple | None = None
         self._call(self.objects.load, self.vis, goals=goals)
         self._call(set_camera, self.vis)
         if open:
@@ -107,19 +110,45 @@ class Viewer:
     def set_goals(self, goals) -> None:
         self._call(self.objects.draw_goals, self.vis, goals)
 
+    def set_obstacles(self, obstacles) -> None:
+        """Draw the cell's static shapes and the person's seated body
+        (:class:`~armadapt.Obstacle` objects, e.g. ``scene.person_obstacles()``)."""
+        self._call(self.objects.draw_obstacles, self.vis, obstacles)
+
     # ------------------------------------------------------------------ drawing
     def _set_visible(self, path: str, flag: bool) -> None:
         if self._visible.get(path) != flag:
             self.vis[path].set_property("visible", bool(flag))
             self._visible[path] = flag
 
-    def show(self, q, hand=None, prediction=None, plan=None, t: float | None = None) -> None:
+    def show(self, q, hand=None, prediction=None, plan=None, t: float | None = None, arm=None) -> None:
         """Draw configuration ``q`` (nq,), the hand position (3,) in m (None: unseen),
-        a prediction (a :class:`~armadapt.Prediction` or points (..., 3)), a plan (joint
-        trajectory (K, nq) drawn as its tool path); ``t`` (s) times the trail (default:
-        the wall clock)."""
+        a prediction (a :class:`~armadapt.Prediction`, every sphere of the arm, or points
+        (..., 3)), a plan (joint trajectory (K, nq) drawn as its tool path), the person's
+        ``arm`` (shoulder, elbow, wrist (3,) each, e.g. ``predictor.arm_now()[:3]``) as
+        forearm and upper-arm capsules; ``t`` (s) times the trail (default: the wall clock)."""
         q = self.robot.check_q(q, "q")
         self._call(self._show, q, hand, prediction, plan, time.monotonic() if t is None else float(t))
+        self._call(self._show_arm, arm)
+
+    def _show_arm(self, arm) -> None:
+        points = None if arm is None else np.asarray(arm, dtype=float).reshape(3, 3)
+        seen = points is not None and bool(np.all(np.isfinite(points)))
+        for name in self.objects.LIMBS:
+            self._set_visible(self.objects.limb_path(name), seen)
+        if not seen:
+            return
+        shoulder, elbow, wrist = points
+        limbs = ((wrist, elbow), (elbow, shoulder))
+        lengths = tuple(round(float(np.linalg.norm(b - a)), 3) for a, b in limbs)
+        if lengths != self._limb_lengths:  # capsules of these lengths (redrawn only when they change)
+            self.objects.draw_limbs(self.vis, lengths, LIMB_RADII)
+            self._limb_lengths = lengths
+        for name, (a, b) in zip(self.objects.LIMBS, limbs, strict=True):
+            position, rotation = limb_poses(a, b)
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = rotation[0], position[0]
+            self.vis[self.objects.limb_path(name)].set_transform(pose)
 
     def _show(self, q, hand, prediction, plan, t) -> None:
         if self._q is None or not np.array_equal(q, self._q):
