@@ -88,9 +88,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the main job: every mode on the default scene, metrics, plots, replays")
     p.add_argument("-o", "--output", default="armadapt-demo", help="report folder (default armadapt-demo)")
-    p.add_argument("--seeds", type=_count, default=5, help="seeds per mode (default 5)")
+    p.add_argument("--seeds", type=_count, default=None,  # None: armadapt.sim.demo.DEMO_SEEDS (not imported for --help)
+                   help="seeds per mode (default 3)")
     p.add_argument("--scene", default="pick_place", help="scene file or shipped scene name (default pick_place)")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("study", help="a grid of simulated runs (seeds x modes x parameters), its table and statistics",
+                       description="Run every combination of --param values in every mode for every seed, on all "
+                                   "local cores or an existing Dask cluster; finished runs in DIR/results.csv are "
+                                   "not run again. Example: armadapt study pick_place --seeds 10 "
+                                   "--param adapter.margin=0.08,0.12 -o margin-study")
+    p.add_argument("scene", help="scene file or shipped scene name")
+    p.add_argument("--seeds", type=_count, default=10, help="seeds per mode and parameter combination (default 10)")
+    p.add_argument("--modes", default=",".join(("none", "spatial", "temporal", "hybrid")),
+                   help="comma-separated modes (default none,spatial,temporal,hybrid)")
+    p.add_argument("--param", action="append", default=[], metavar="SECTION.FIELD=V1,V2",
+                   help="a scene key and the values to try (repeatable), e.g. human.reach_base=0.45,0.65")
+    p.add_argument("--workers", type=_count, default=None, help="local processes (default: every core)")
+    p.add_argument("--cluster", default=None, metavar="tcp://HOST:PORT",
+                   help="run on this Dask scheduler instead (its workers need armadapt installed)")
+    p.add_argument("-o", "--output", default="armadapt-study", help="output folder (default armadapt-study)")
+    p.set_defaults(func=_cmd_study)
 
     p = sub.add_parser("bench", help="the benchmarks behind BENCHMARKS.md")
     p.add_argument("sections", nargs="*", help="sections to run (default: all)")
@@ -109,6 +127,20 @@ def _cmd_teach(args) -> int:
     print(format_report(result, args.output))
     if args.plot:
         print(f"plot written to {args.plot}")
+    return 0
+
+
+def _cmd_study(args) -> int:
+    from .sim.study import parse_param, run_study
+
+    params: dict = {}
+    for text in args.param:
+        key, values = parse_param(text)
+        if key in params:
+            raise ArmadaptError(f"--param {key} given twice")
+        params[key] = values
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    run_study(args.scene, args.output, args.seeds, modes, params, args.workers, args.cluster)
     return 0
 
 

@@ -15,6 +15,9 @@ from .._io import write_bytes_atomic, write_text_atomic
 from ..errors import ArmadaptError
 from ..scene import Scene
 from .runner import MODES, simulate
+from .stats import compare_modes, stats_table
+
+DEMO_SEEDS = 3  # per mode: the quick main job (``--seeds`` for a larger study)
 
 TABLE = (
     ("min_separation", "min sep person [m]", "{:.3f}"),
@@ -39,7 +42,7 @@ def _one(args) -> tuple[str, int, dict, np.ndarray, str]:
     return mode, seed, run.metrics, run["separation"].astype(np.float32), str(path)
 
 
-def run_study(scene_path, out_dir, seeds: int = 5, modes=MODES, workers: int | None = None, progress=None) -> dict:
+def simulate_modes(scene_path, out_dir, seeds: int = DEMO_SEEDS, modes=MODES, workers: int | None = None, progress=None) -> dict:
     """Simulate ``modes`` x ``seeds`` in parallel; returns {mode: [(seed, metrics, separation, run path)]}."""
     out_dir = Path(out_dir)
     (out_dir / "runs").mkdir(parents=True, exist_ok=True)
@@ -92,7 +95,7 @@ def run_demo(output="armadapt-demo", seeds: int | None = None, scene="pick_place
     from ..viz.plots import study_figure
 
     scene = Scene.load(scene)
-    seeds = 5 if seeds is None else int(seeds)
+    seeds = DEMO_SEEDS if seeds is None else int(seeds)
     if seeds < 1:
         raise ArmadaptError(f"--seeds must be at least 1, got {seeds}")
     out = Path(output)
@@ -106,16 +109,18 @@ def run_demo(output="armadapt-demo", seeds: int | None = None, scene="pick_place
           f"{scene.simulation.shared_cycles} shared ones)")
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar:
         task = bar.add_task("simulating", total=total)
-        results = run_study(scene.path, out, seeds, progress=lambda mode, seed: bar.advance(task))
-    table = summary_table(results) + "\n\n" + limits_table(results, scene.simulation.control_rate)
+        results = simulate_modes(scene.path, out, seeds, progress=lambda mode, seed: bar.advance(task))
+    statistics = compare_modes({m: [r[1] for r in runs] for m, runs in results.items()})
+    table = (summary_table(results) + "\n\n" + stats_table(statistics) + "\n\n"
+             + limits_table(results, scene.simulation.control_rate))
     print(table)
     metrics = {mode: [{"seed": s, **m, "run": p} for s, m, _, p in runs] for mode, runs in results.items()}
-    write_text_atomic(out / "metrics.json", json.dumps({"scene": str(scene.path), "seeds": seeds,
-                                                         "runs": metrics}, indent=1), "metrics file")
+    write_text_atomic(out / "metrics.json", json.dumps({"scene": str(scene.path), "seeds": seeds, "runs": metrics,
+                                                         "statistics": statistics}, indent=1), "metrics file")
     write_text_atomic(out / "table.txt", table + "\n", "table")
     figure = study_figure({m: [r[1] for r in runs] for m, runs in results.items()},
                           {m: np.concatenate([r[2] for r in runs]) for m, runs in results.items()},
-                          scene.adapter.margin)
+                          scene.adapter.margin, statistics)
     write_bytes_atomic(out / "study.png", figure, "figure")
     written = [out / "metrics.json", out / "table.txt", out / "study.png", out / "runs"]
     if html:

@@ -15,9 +15,12 @@ PANELS = (
 )
 
 
-def study_figure(metrics_by_mode: dict, separations_by_mode: dict, margin: float) -> bytes:
-    """PNG bytes: bars (mean +- std over seeds) of the Fig. 6(a) quantities per mode, and
-    the distribution of the arm-to-hand separation (every control step under 0.6 m)."""
+def study_figure(metrics_by_mode: dict, separations_by_mode: dict | None, margin: float | None,
+                 statistics: dict | None = None) -> bytes:
+    """PNG bytes: box plots over seeds of the Fig. 6(a) quantities per mode (with the
+    Kruskal-Wallis p of :func:`armadapt.sim.stats.compare_modes` when given), and the
+    distribution of the arm-to-person separation (every control step under 0.6 m; left
+    out without ``separations_by_mode``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -25,14 +28,19 @@ def study_figure(metrics_by_mode: dict, separations_by_mode: dict, margin: float
 
     modes = list(metrics_by_mode)
     colours = ["tab:gray", "tab:green", "tab:orange", "tab:blue"][: len(modes)]
-    fig, axes = plt.subplots(1, len(PANELS) + 1, figsize=(4.0 * (len(PANELS) + 1), 3.6))
+    panels = len(PANELS) + (separations_by_mode is not None)
+    fig, axes = plt.subplots(1, panels, figsize=(4.0 * panels, 3.6))
     for ax, (key, label) in zip(axes, PANELS, strict=False):
         values = [[m[key] for m in metrics_by_mode[mode]] for mode in modes]
-        means = [np.mean(v) for v in values]
-        stds = [np.std(v) for v in values]
-        ax.bar(range(len(modes)), means, yerr=stds, color=colours, capsize=4)
-        ax.set_xticks(range(len(modes)), [MODE_LABELS.get(m, m) for m in modes], rotation=20, fontsize=8)
-        ax.set_title(label, fontsize=9)
+        boxes = ax.boxplot(values, patch_artist=True, widths=0.6)
+        for box, colour in zip(boxes["boxes"], colours, strict=False):
+            box.set_facecolor(colour)
+            box.set_alpha(0.7)
+        ax.set_xticks(range(1, len(modes) + 1), [MODE_LABELS.get(m, m) for m in modes], rotation=20, fontsize=8)
+        p = ((statistics or {}).get(key) or {}).get("kruskal", {}).get("p")
+        ax.set_title(label + (f"\nKruskal-Wallis p = {p:.2g}" if p is not None else ""), fontsize=9)
+    if separations_by_mode is None:
+        return _png(fig, plt, "Simulated shared-workspace study (box plots over seeds)")
     ax = axes[-1]
     data = [np.clip(separations_by_mode[m][separations_by_mode[m] < 0.6], -0.05, 0.6) for m in modes]
     parts = ax.violinplot([d if len(d) else np.array([0.6]) for d in data], showmedians=True)
@@ -41,9 +49,13 @@ def study_figure(metrics_by_mode: dict, separations_by_mode: dict, margin: float
     ax.axhline(margin, color="red", lw=1, ls="--", label=f"margin {margin:.2f} m")
     ax.axhline(0.0, color="black", lw=1)
     ax.set_xticks(range(1, len(modes) + 1), [MODE_LABELS.get(m, m) for m in modes], rotation=20, fontsize=8)
-    ax.set_title("arm-to-hand separation [m]", fontsize=9)
+    ax.set_title("arm-to-person separation [m]", fontsize=9)
     ax.legend(fontsize=7)
-    fig.suptitle("Simulated shared-workspace study (mean +- std over seeds)", fontsize=10)
+    return _png(fig, plt, "Simulated shared-workspace study (box plots over seeds)")
+
+
+def _png(fig, plt, title: str) -> bytes:
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=90)
