@@ -1,4 +1,4 @@
-"""The ``armadapt`` command: teach, simulate, play, demo, bench.
+"""The ``armadapt`` command: teach, simulate, study, play, demo, bench.
 
 Errors a user can cause are printed as one line on stderr and exit with status 2;
 nothing half-written is left behind.
@@ -49,7 +49,7 @@ _positive, _non_negative = _number(positive=True), _number(positive=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="armadapt", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="armadapt", description=__doc__.splitlines()[0].replace("``", ""))
     parser.add_argument("--version", action="version", version=f"armadapt {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log what the library does")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

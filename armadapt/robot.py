@@ -76,10 +76,17 @@ def resolve_path(ref: str, package_dirs: Sequence[Path], base: Path | None = Non
 
 
 # ---------------------------------------------------------------------- URDF
-def _read_urdf(path: Path) -> str:
-    """URDF text with ``continuous`` joints turned into limited revolute joints."""
+def _is_xml(text) -> bool:
+    """Whether ``text`` is URDF XML itself (a ROS ``robot_description``), not a path."""
+    return isinstance(text, str) and text.lstrip().startswith("<")
+
+
+def _read_urdf(path: Path, text: str | None = None) -> str:
+    """URDF text (from ``path``, or ``text`` given) with ``continuous`` joints turned into
+    revolute joints of +-2 pi (the URDF's own limits where it gives a range), so that
+    every joint keeps one position coordinate."""
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(text) if text is not None else ET.parse(path).getroot()
     except FileNotFoundError:
         raise RobotError(f"{path}: URDF file not found") from None
     except ET.ParseError as exc:
@@ -94,9 +101,26 @@ def _read_urdf(path: Path) -> str:
             limit = joint.find("limit")
             if limit is None:
                 limit = ET.SubElement(joint, "limit", effort="0", velocity="3.14")
-            limit.set("lower", limit.get("lower", str(-2 * math.pi)))
-            limit.set("upper", limit.get("upper", str(2 * math.pi)))
+            lower, upper = _float_or(limit.get("lower"), 0.0), _float_or(limit.get("upper"), 0.0)
+            if not lower < upper:  # none given, or the placeholder 0, 0
+                limit.set("lower", str(-2 * math.pi))
+                limit.set("upper", str(2 * math.pi))
     return ET.tostring(root, encoding="unicode")
+
+
+def _float_or(text, default: float) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return default
+
+
+def _last_chain_frame(model) -> str:
+    """The default tool frame: the last frame carried by the last controlled joint (not
+    the model's last frame, which may be a sensor on another branch)."""
+    last = model.njoints - 1
+    on_chain = [f.name for f in model.frames if f.parentJoint == last]
+    return on_chain[-1] if on_chain else model.frames[model.nframes - 1].name
 
 
 def _srdf_disabled_pairs(path: Path | None) -> set[frozenset[str]] | None:
@@ -275,8 +299,13 @@ class Robot:
         if collision not in COLLISION_MODELS:
             raise RobotError(f"collision must be one of {COLLISION_MODELS}, got {collision!r}")
         dirs = [Path(d) for d in package_dirs] + default_package_dirs()
-        urdf_path = resolve_path(str(urdf), dirs)
-        xml = _read_urdf(urdf_path)
+        if _is_xml(urdf):
+            urdf_path = Path("<robot_description>")
+            xml = _read_urdf(urdf_path, urdf)
+            name = name or ET.fromstring(xml).get("name") or "robot"
+        else:
+            urdf_path = resolve_path(str(urdf), dirs)
+            xml = _read_urdf(urdf_path)
         try:
             full = pin.buildModelFromXML(xml)
         except Exception as exc:  # pinocchio raises ValueError/RuntimeError for broken URDFs
@@ -309,7 +338,7 @@ class Robot:
         disabled = _srdf_disabled_pairs(resolve_path(str(srdf), dirs) if srdf is not None else None)
         lim = _limits(model, limits or {}, urdf_path)
         home_q = _home(model, home, lim, urdf_path)
-        frame = tool_frame if tool_frame is not None else model.frames[model.nframes - 1].name
+        frame = tool_frame if tool_frame is not None else _last_chain_frame(model)
         if not model.existFrame(frame):
             raise RobotError(f"{urdf_path}: tool frame {frame!r} is not a frame of the model")
         robot = cls(
@@ -318,7 +347,7 @@ class Robot:
             home=home_q, tool_frame=frame, disabled_pairs=disabled, collision=collision, urdf_xml=xml,
             package_dirs=dirs, enclosure=enclosure,
         )
-        robot._recipe = dict(urdf=str(urdf_path), srdf=None if srdf is None else str(srdf),
+        robot._recipe = dict(urdf=urdf if _is_xml(urdf) else str(urdf_path), srdf=None if srdf is None else str(srdf),
                              package_dirs=tuple(str(d) for d in package_dirs), joints=joints,
                              lock=dict(lock or {}), capsules=None if capsules is None else str(capsules),
                              tool_frame=tool_frame, home=None if home is None else tuple(home),

@@ -139,3 +139,49 @@ def test_displacement_bound_holds_for_joint_steps(robots):
             body = np.repeat(np.arange(cc.n_bodies), np.diff(cc.body_start))
             bound = robot.displacement_bound @ np.abs(dq)
             assert np.all(moved <= bound[body] + 1e-12)
+
+
+def test_a_robot_description_string_loads_like_its_file():
+    """A ROS ``robot_description`` (the URDF's XML text) instead of a path."""
+    from armadapt.robot import default_package_dirs, resolve_path
+
+    url = "package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
+    text = resolve_path(url, default_package_dirs()).read_text()
+    from_text, from_file = aa.Robot.from_urdf(text), aa.Robot.from_urdf(url)
+    assert from_text.name == "ur5" and from_text.joint_names == from_file.joint_names
+    assert from_text.tool_position(from_file.home) == pytest.approx(from_file.tool_position(from_file.home))
+    import pickle
+
+    assert pickle.loads(pickle.dumps(from_text)).joint_names == from_text.joint_names  # a worker rebuilds it
+    with pytest.raises(RobotError, match="robot_description.*not valid XML"):
+        aa.Robot.from_urdf("<robot name='x'><link name='a'></robot>")
+
+
+def test_a_continuous_joint_with_placeholder_limits_is_a_full_turn_each_way(tmp_path):
+    """``<limit lower="0" upper="0">`` on a continuous joint is no range: +-2 pi."""
+    from armadapt.robot import default_package_dirs, resolve_path
+
+    url = "package://example-robot-data/robots/kinova_description/robots/kinova.urdf"
+    text = resolve_path(url, default_package_dirs()).read_text()
+    marked = text.replace('<joint name="j2s6s200_joint_1" type="continuous">',
+                          '<joint name="j2s6s200_joint_1" type="continuous"><limit lower="0" upper="0" effort="1" '
+                          'velocity="1"/>', 1)
+    assert marked != text
+    robot = aa.Robot.from_urdf(marked)
+    i = robot.joint_names.index("j2s6s200_joint_1")
+    assert robot.lower[i] == pytest.approx(-2 * np.pi) and robot.upper[i] == pytest.approx(2 * np.pi)
+
+
+@pytest.mark.parametrize("urdf, joints", [
+    ("package://example-robot-data/robots/baxter_description/urdf/baxter.urdf",
+     ["right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2"]),
+    ("package://example-robot-data/robots/panda_description/urdf/panda.urdf",
+     [f"panda_joint{k}" for k in range(1, 8)]),
+])
+def test_the_default_tool_frame_is_on_the_controlled_chain(urdf, joints):
+    """Not the model's last frame (a sonar ring on Baxter): the last frame the last
+    controlled joint carries."""
+    robot = aa.Robot.from_urdf(urdf, joints=joints)
+    frame = robot.model.frames[robot.model.getFrameId(robot.tool_frame)]
+    assert frame.parentJoint == robot.model.njoints - 1
+    assert "sonar" not in robot.tool_frame
