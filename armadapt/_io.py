@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 import tomllib
@@ -14,14 +15,55 @@ from .errors import ArmadaptError
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
 
-def read_toml(path: Path, error: type[ArmadaptError], what: str) -> dict:
-    """The TOML document at ``path``; a missing or broken file is ``error`` naming it."""
+MAX_TEXT_BYTES = 64 * 2**20  # a text file (JSON, TOML) larger than this is refused before it is read
+
+
+def read_text(path: Path, error: type[ArmadaptError], what: str) -> str:
+    """The UTF-8 text at ``path`` (a byte-order mark is allowed); missing, unreadable,
+    oversized or not UTF-8 is ``error`` naming the file."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        size = path.stat().st_size
+        if size > MAX_TEXT_BYTES:
+            raise error(f"{path}: {what} file is {size / 2**20:.0f} MB, more than the "
+                        f"{MAX_TEXT_BYTES / 2**20:.0f} MB a {what} file can be")
+        return path.read_bytes().decode("utf-8-sig")
     except FileNotFoundError:
         raise error(f"{path}: {what} file not found") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a folder, not a {what} file") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what} file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from None
+
+
+def parse_json(text: str, where, error: type[ArmadaptError]):
+    """``text`` as JSON; invalid or absurdly nested JSON is ``error`` naming ``where``."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{where}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise error(f"{where}: JSON nested too deeply to be a valid file") from None
+
+
+def did_you_mean(key: str, known) -> str:
+    """``", did you mean 'x'?"`` for the closest known key, or nothing."""
+    import difflib
+
+    close = difflib.get_close_matches(str(key), [str(k) for k in known], n=1, cutoff=0.6)
+    return f", did you mean {close[0]!r}?" if close else ""
+
+
+def read_toml(path: Path, error: type[ArmadaptError], what: str) -> dict:
+    """The TOML document at ``path``; a missing or broken file is ``error`` naming it."""
+    text = read_text(path, error, what)
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise error(f"{path}: TOML nested too deeply to be a valid {what} file") from None
 
 
 def data_dir(name: str) -> Path:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from ._io import did_you_mean
 from .errors import InputError
 
 KINDS = ("box", "sphere", "cylinder", "plane", "capsule")
@@ -127,7 +128,9 @@ class Obstacle:
             raise InputError(f"{where}: kind must be one of {KINDS}, got {kind!r}")
         extra = set(doc) - allowed[kind] - {"kind", "name", "margin"}
         if extra:
-            raise InputError(f"{where}: unknown keys {sorted(extra)} for a {kind} (known: {sorted(allowed[kind])})")
+            first = sorted(extra)[0]
+            raise InputError(f"{where}: unknown keys {sorted(extra)} for a {kind}"
+                             f"{did_you_mean(first, allowed[kind] | {'name', 'margin'})} (known: {sorted(allowed[kind])})")
         try:
             shape = cls._shape_from_dict(kind, doc, where, name)
         except KeyError as exc:

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import linalg
 from scipy.linalg import lapack
 
-from ._io import write_text_atomic
+from ._io import parse_json, read_text, write_text_atomic
 from .basis import RBFBasis, row_outer
 from .errors import InputError, PrompFileError
 
@@ -427,14 +427,7 @@ class ProMP:
     def load(cls, path) -> ProMP:
         """Read and validate a ProMP file; any problem is a :class:`PrompFileError`."""
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise PrompFileError(f"{path}: cannot read ProMP file ({exc.strerror or exc})") from None
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PrompFileError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+        doc = parse_json(read_text(path, PrompFileError, "ProMP"), path, PrompFileError)
         return cls.from_dict(doc, where=str(path))
 
     @classmethod

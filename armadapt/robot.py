@@ -28,7 +28,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from ._io import data_dir, read_toml
+from ._io import data_dir, did_you_mean, read_toml
 from .capsules import build_capsule_model
 from .clearance import CapsuleClearance, Clearance, MeshClearance, TrajectoryClearance
 from .errors import RobotError
@@ -179,7 +179,7 @@ def read_spec(path: Path) -> RobotSpec:
     known = {"name", "description", "urdf", "srdf", "joints", "lock", "tool_frame", "home", "limits", "collision"}
     unknown = sorted(set(doc) - known)
     if unknown:
-        raise RobotError(f"{path}: unknown key {unknown[0]!r} (known: {sorted(known)})")
+        raise RobotError(f"{path}: unknown key {unknown[0]!r}{did_you_mean(unknown[0], known)} (known: {sorted(known)})")
     if "urdf" not in doc or not isinstance(doc["urdf"], str):
         raise RobotError(f"{path}: 'urdf' (a path or package:// URI) is required")
     dirs = tuple(default_package_dirs())

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import data_dir, read_toml
+from ._io import data_dir, did_you_mean, read_toml
 from .errors import ArmadaptError, InputError, SceneError
 from .obstacle import Obstacle
 from .promp import ProMP
@@ -178,7 +178,7 @@ def _parse(path: Path, doc: dict) -> Scene:
 
     unknown = sorted(set(doc) - _TOP)
     if unknown:
-        fail(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(_TOP))})")
+        fail(f"unknown key {unknown[0]!r}{did_you_mean(unknown[0], _TOP)} (known: {', '.join(sorted(_TOP))})")
     for key in ("robot", "stations", "robot_motions", "robot_task", "human"):
         if key not in doc:
             fail(f"missing [{key}]" if key != "robot" else "missing 'robot' (a shipped robot name)")
@@ -274,8 +274,8 @@ def _section(doc, cls, name, fail, extra=None):
     values = dict(extra or {})
     for key, value in doc.items():
         if key not in fields or key in values:
-            known = ", ".join(k for k in fields if k not in (extra or {}))
-            fail(f"{name}.{key}: unknown key (known: {known})")
+            known = [k for k in fields if k not in (extra or {})]
+            fail(f"{name}.{key}: unknown key{did_you_mean(key, fields)} (known: {', '.join(known)})")
         default = fields[key].default
         if key == "goal_tolerance":
             values[key] = _goal_tolerance(value, f"{name}.{key}", fail)

@@ -213,7 +213,7 @@ def test_load_says_what_is_wrong(promp3, tmp_path, mutate, message):
 
 
 def test_load_missing_and_invalid_json(tmp_path):
-    with pytest.raises(PrompFileError, match="cannot read"):
+    with pytest.raises(PrompFileError, match="ProMP file not found"):
         aa.ProMP.load(tmp_path / "nope.json")
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

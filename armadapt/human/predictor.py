@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import write_text_atomic
+from .._io import parse_json, read_text, write_text_atomic
 from ..errors import ArmadaptError, InputError
 from ..prediction import Prediction
 from .belief import BeliefTracker, TransitionModel
@@ -316,15 +316,12 @@ class HumanPredictor:
     def load(cls, path, **kwargs) -> HumanPredictor:
         """A predictor warm-started from a saved model."""
         path = Path(path)
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ArmadaptError(f"{path}: cannot read human model ({exc.strerror or exc})") from None
-        except json.JSONDecodeError as exc:
-            raise ArmadaptError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+        doc = parse_json(read_text(path, ArmadaptError, "human model"), path, ArmadaptError)
+        if not isinstance(doc, dict):
+            raise ArmadaptError(f"{path}: a human model is a JSON object, got {type(doc).__name__}")
         try:
             return cls.from_dict(doc, **kwargs)
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise ArmadaptError(f"{path}: broken human model ({type(exc).__name__}: {exc})") from None
 
     @classmethod

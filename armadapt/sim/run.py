@@ -69,8 +69,16 @@ class Run:
             raise
         except FileNotFoundError:
             raise RunFileError(f"{path}: run file not found") from None
-        except (OSError, EOFError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-            raise RunFileError(f"{path}: not a readable run file ({exc})") from None
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, json.JSONDecodeError, TypeError,
+                UnicodeDecodeError) as exc:
+            raise RunFileError(f"{path}: not a readable run file ({type(exc).__name__}: {exc})") from None
+        except RecursionError:
+            raise RunFileError(f"{path}: not a readable run file (its header is nested too deeply)") from None
+        except MemoryError:
+            raise RunFileError(f"{path}: not a readable run file (an array claims more memory than there is)") from None
+        if not isinstance(header, dict):
+            raise RunFileError(f"{path}: not a readable run file (its header is a {type(header).__name__}, "
+                               "not a table)")
         if header.get("format") != FORMAT_NAME:
             raise RunFileError(f"{path}: format must be {FORMAT_NAME!r}, got {header.get('format')!r}")
         if header.get("version") != FORMAT_VERSION:
