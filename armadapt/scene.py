@@ -40,6 +40,7 @@ class HumanSpec:
     upper_arm_radius: float = 0.055  # m
     forearm_radius: float = 0.04  # m
     markers: tuple[str, ...] = ("wrist",)  # tracked: "wrist", and "elbow", "shoulder"
+    person: str = "default"  # the simulated person's type (armadapt.sim.people.PERSON_TYPES)
     # the seated body (with a shoulder): a torso capsule below the neck and a head ball
     body: bool = True
     shoulder_width: float = 0.36  # m, shoulder to shoulder
@@ -260,7 +261,14 @@ def _human(doc, stations, fail) -> HumanSpec:
     if set(markers) - {"wrist"} and "shoulder" not in extra:
         fail("human.markers: tracking the elbow or shoulder needs human.shoulder (where the person sits)")
     extra["markers"] = tuple(markers)
-    rest = {k: v for k, v in doc.items() if k not in ("task", "dwell", "shoulder", "side", "markers")}
+    from .sim.people import PERSON_TYPES
+
+    person = doc.get("person", "default")
+    if person not in PERSON_TYPES:
+        fail(f"human.person must be one of {', '.join(PERSON_TYPES)}, got {person!r}"
+             f"{did_you_mean(str(person), PERSON_TYPES)}")
+    extra["person"] = person
+    rest = {k: v for k, v in doc.items() if k not in ("task", "dwell", "shoulder", "side", "markers", "person")}
     spec = _section(rest, HumanSpec, "human", fail, extra=extra)
     if not 0.0 <= spec.dropout < 1.0:
         fail(f"human.dropout must be in [0, 1), got {spec.dropout}")

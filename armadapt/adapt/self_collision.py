@@ -4,19 +4,24 @@ Every body pair the robot checks for self-collision (its SRDF's pairs, see
 :attr:`armadapt.Robot.self_pairs`) keeps ``required_p`` between its capsules along the
 whole remaining path, windowed like the link clearance
 (:class:`~armadapt.adapt.path.PathCheck`). Per window and pair a lower bound on the
-distance over the whole window:
+distance over the whole window, from the waypoint's distance and how far the two
+bodies can move *relative to each other*:
 
-    slack = d_ab(z) - delta_a - delta_b - required_p
+    slack = d_ab(z_j) - sum_i rho^rel_pi Delta_ij - required_p
 
-with ``d_ab`` the capsule-capsule distance at a sample and ``delta_b`` how far body b can
-move away from that sample within the window (its larger capsule end point shift plus
-the chord error ``h^2 / 8 M_b``): both bodies move, so both shifts count. At the
-waypoint the shift is to the window's edges; where that fails although the waypoint
-keeps ``required_p``, every fine phase of the window is checked with half the shift to
-its neighbours. The row of a sample with witness points ``x_a``, ``x_b`` and unit
-normal ``n`` from a to b is
+Joints upstream of the deepest joint the two bodies share move both rigidly, so they
+cannot change the distance; every other joint i that carries a or b moves that body's
+points by at most ``rho_bi |dq_i|`` (the lever arms of
+:attr:`armadapt.Robot.displacement_bound`; a sequence of joint moves adds up by the
+triangle inequality). ``Delta_ij`` bounds how far joint i gets from its waypoint value
+within window j: the largest change over the window's fine phases plus half a fine
+interval times ``Q1_i``, a bound on ``|q_i'|`` everywhere (the fine maximum padded by
+``h^2 / 8 M3_i``, :meth:`~armadapt.RBFBasis.derivative_bound`). No forward kinematics
+between waypoints is needed, and the bound is tight where the whole arm swings but
+the pair's relative pose barely changes (neighbouring wrist links). The row at a
+waypoint with witness points ``x_a``, ``x_b`` and unit normal ``n`` from a to b is
 
-    d + (dd/dq) Psi(z)^T dw >= required_p + delta,   dd/dq = -n^T J_a(x_a) + n^T J_b(x_b).
+    d + (dd/dq) Psi(z_j)^T dw >= required_p + delta,   dd/dq = -n^T J_a(x_a) + n^T J_b(x_b).
 
 ``required_p = min(margin, taught_p - TAUGHT_CUSHION)``: capsules over-approximate the
 links, and a demonstration may bring two of them closer than ``margin`` (a gripper
@@ -48,10 +53,12 @@ SELF_ACTIVATION = 0.1  # m: pairs farther apart (less their motion bounds) get n
 
 @dataclass(frozen=True)
 class SelfPairs:
-    """The pairs kept apart: ``pairs`` (P, 2) body indices, ``required`` (P,) m."""
+    """The pairs kept apart: ``pairs`` (P, 2) body indices, ``required`` (P,) m, and
+    their ``levers`` (P, nq, :func:`relative_levers`)."""
 
     pairs: np.ndarray
     required: np.ndarray
+    levers: np.ndarray
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -62,15 +69,40 @@ def self_pairs(robot, promp, margin: float, n_waypoints: int = 30) -> SelfPairs:
     ``promp`` (module docstring)."""
     pairs = np.asarray(robot.self_pairs, dtype=np.int64).reshape(-1, 2)
     if not len(pairs):
-        return SelfPairs(pairs, np.zeros(0))
+        return SelfPairs(pairs, np.zeros(0), np.zeros((0, robot.nq)))
+    levers = relative_levers(robot, pairs)
     q = np.ascontiguousarray(promp.mean(np.linspace(0.0, 1.0, TAUGHT_SAMPLES)))
     taught = pair_minimum(robot, q, pairs)
     wanted = np.minimum(float(margin), taught)
     far = Prediction.static([FAR, FAR, FAR], 0.0, 0.0, 1.0)
     path = PathCheck(robot, promp, 0.0, 0.0, far, 1.0 / promp.duration, n_waypoints, 0.0, 0.0)
-    windows = SelfClearance(path, SelfPairs(pairs, wanted), activation=np.inf)
+    windows = SelfClearance(path, SelfPairs(pairs, wanted, levers), activation=np.inf)
     shortfall = np.minimum(windows.evaluate(promp.mu_w).slack.min(axis=0), 0.0)  # where the bounds need more
-    return SelfPairs(pairs, np.minimum(float(margin), taught - TAUGHT_CUSHION) + shortfall)
+    return SelfPairs(pairs, np.minimum(float(margin), taught - TAUGHT_CUSHION) + shortfall, levers)
+
+
+def relative_levers(robot, pairs) -> np.ndarray:
+    """(P, nq): per pair, the lever arm of each joint that moves one body of the pair
+    relative to the other (joints below the deepest joint they share), else 0."""
+    chain, caps, lever = robot.chain, robot.capsule_clearance, robot.displacement_bound
+    out = np.zeros((len(pairs), robot.nq))
+    for p, (a, b) in enumerate(np.asarray(pairs).reshape(-1, 2)):
+        up_a, up_b = _ancestors(chain.parent, caps.body_joint[a]), _ancestors(chain.parent, caps.body_joint[b])
+        shared = set(up_a) & set(up_b)
+        for body, joints in ((a, up_a), (b, up_b)):
+            for j in joints:
+                if j not in shared and chain.q_index[j] >= 0:
+                    out[p, chain.q_index[j]] += lever[body, chain.q_index[j]]
+    return out
+
+
+def _ancestors(parent, joint: int) -> list[int]:
+    """``joint`` and every joint above it, without the universe (0)."""
+    out = []
+    while joint > 0:
+        out.append(int(joint))
+        joint = parent[joint]
+    return out
 
 
 def pair_minimum(robot, q, pairs) -> np.ndarray:
@@ -103,6 +135,7 @@ class SelfClearance:
                  rows_per_window: int = 2):
         self.path, self.pairs = path, pairs
         self.activation = float(activation)
+        self.rel_lever = pairs.levers  # (P, nq)
         self.rows_per_window = int(rows_per_window)
         self.nq, self.n_basis = path.nq, path.n_basis
 
@@ -117,21 +150,34 @@ class SelfClearance:
             if known is not None:
                 return known
         path, caps, chain = self.path, self.path.robot.capsule_clearance, self.path.robot.chain
-        q_fine = np.ascontiguousarray(path.phi_fine @ path.promp.weight_matrix(w).T)
+        wm = path.promp.weight_matrix(w)
+        q_fine = np.ascontiguousarray(path.phi_fine @ wm.T)  # (F, nq)
         curvature = path.curvature(w)
         half = 0.5 * (path.z[1] - path.z[0]) if len(path.z) > 1 else 0.0
         n_wp, n_pair = len(path.z), len(self.pairs)
+        rel_bound = self._excursion(wm, q_fine, n_wp) @ self.rel_lever.T  # (J, P) m
         slack = np.full((n_wp, n_pair), np.inf)
         sample = np.zeros((n_wp, n_pair), dtype=np.int64)
         jac = np.zeros((n_wp, n_pair, self.nq) if jacobian else (1, 1, 1))
         _self_kernel(q_fine, chain.parent, chain.rot, chain.trans, chain.axis, chain.kind, chain.q_index,
                      caps.prim_a, caps.prim_b, caps.prim_r, caps.body_start, caps.body_joint, caps.body_centre,
-                     caps.body_radius, self.pairs.pairs, self.pairs.required, 2 * SUBSAMPLES, SUBSAMPLES,
-                     half**2 / 8.0 * curvature, path.h_fine**2 / 8.0 * curvature, self.activation, jacobian, slack,
-                     sample, jac)
+                     caps.body_radius, self.pairs.pairs, self.pairs.required, np.ascontiguousarray(rel_bound),
+                     2 * SUBSAMPLES, SUBSAMPLES, half**2 / 8.0 * curvature, path.h_fine**2 / 8.0 * curvature,
+                     self.activation, jacobian, slack, sample, jac)
         later = slack[1:]
         violation = float(max(0.0, -later.min())) if later.size else 0.0
         return SelfState(slack, sample, jac if jacobian else None, violation)
+
+    def _excursion(self, wm, q_fine, n_wp: int) -> np.ndarray:
+        """(J, nq): how far each joint gets from its waypoint value within each window
+        (module docstring)."""
+        path = self.path
+        h = path.h_fine
+        mid = 0.5 * (wm.min(axis=1) + wm.max(axis=1))
+        q1 = np.abs(path.dphi_fine @ wm.T).max(axis=0) + h * h / 8.0 * (np.abs(wm - mid[:, None]) @ path.b3)
+        out = np.empty((n_wp, wm.shape[0]))
+        _excursions(q_fine, 2 * SUBSAMPLES, SUBSAMPLES, 0.5 * h * q1, out)
+        return out
 
     def _known(self, w, state: SelfState, weights, cushion: float) -> SelfState | None:
         moved = np.abs(np.asarray(w) - weights).reshape(self.nq, -1).max(axis=1)
@@ -217,6 +263,19 @@ def _pair_minimum(q, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, pr
 
 
 @numba.njit(cache=True, nogil=True)
+def _excursions(q_fine, stride, half, pad, out):  # pragma: no cover - compiled
+    """``out[j, i]``: the largest ``|q_i(z_k) - q_i(z_j)|`` over window j's fine phases, plus ``pad[i]``."""
+    n_fine, nq = q_fine.shape
+    for j in range(out.shape[0]):
+        c = stride * j
+        for i in range(nq):
+            best = 0.0
+            for k in range(max(c - half, 0), min(c + half, n_fine - 1) + 1):
+                best = max(best, abs(q_fine[k, i] - q_fine[c, i]))
+            out[j, i] = best + pad[i]
+
+
+@numba.njit(cache=True, nogil=True)
 def _place_all(r_k, o_k, prim_a, prim_b, body_start, body_joint, body_centre, wa, wb, centres):  # pragma: no cover
     for b in range(body_joint.shape[0]):
         x0, x1, x2 = place_body(r_k[body_joint[b]], o_k[body_joint[b]], prim_a, prim_b, body_start[b],
@@ -226,9 +285,11 @@ def _place_all(r_k, o_k, prim_a, prim_b, body_start, body_joint, body_centre, wa
 
 @numba.njit(cache=True, nogil=True)
 def _self_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, body_start, body_joint,
-                 body_centre, body_radius, pairs, required, stride, half, curve_coarse, curve_fine, activation,
-                 want_jac, out_slack, out_sample, out_jac):  # pragma: no cover - compiled
-    """Window bounds per self-collision pair (module docstring)."""
+                 body_centre, body_radius, pairs, required, rel_bound, stride, half, curve_coarse, curve_fine,
+                 activation, want_jac, out_slack, out_sample, out_jac):  # pragma: no cover - compiled
+    """Window bounds per self-collision pair (module docstring): the relative-motion
+    bound first; where it fails, the shift of both bodies to the window's edges, and
+    where that fails although the waypoint is clear, every fine phase of the window."""
     n_fine, nj = q_fine.shape[0], parent.shape[0]
     n_wp, n_body, n_prim, n_pair = out_slack.shape[0], body_joint.shape[0], prim_r.shape[0], pairs.shape[0]
     nq = out_jac.shape[2]
@@ -246,26 +307,37 @@ def _self_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
     for j in range(n_wp):
         c = stride * j
         lo, hi = max(c - half, 0), min(c + half, n_fine - 1)
-        for k in (c, lo, hi):
-            if not have[k]:
-                fk_one(q_fine[k], parent, rot, trans, axis, kind, q_index, rots_k[k], origins_k[k], motion, local)
-                _place_all(rots_k[k], origins_k[k], prim_a, prim_b, body_start, body_joint, body_centre,
-                           placed_a[k], placed_b[k], centres[k])
-                have[k] = True
-        for b in range(n_body):
-            s0, s1 = body_start[b], body_start[b + 1]
-            bound[b] = max(capsule_shift(placed_a[c], placed_b[c], placed_a[lo], placed_b[lo], s0, s1),
-                           capsule_shift(placed_a[c], placed_b[c], placed_a[hi], placed_b[hi], s0, s1)) + curve_coarse[b]
-        window_placed = False
+        if not have[c]:
+            fk_one(q_fine[c], parent, rot, trans, axis, kind, q_index, rots_k[c], origins_k[c], motion, local)
+            _place_all(rots_k[c], origins_k[c], prim_a, prim_b, body_start, body_joint, body_centre, placed_a[c],
+                       placed_b[c], centres[c])
+            have[c] = True
+        edges, window_placed = False, False
         for p in range(n_pair):
             ia, ib = pairs[p, 0], pairs[p, 1]
             gap = np.sqrt(np.sum((centres[c, ia] - centres[c, ib]) ** 2)) - body_radius[ia] - body_radius[ib]
-            if gap - bound[ia] - bound[ib] - required[p] > activation:
+            if gap - rel_bound[j, p] - required[p] > activation:
                 continue
             a0, a1, b0, b1 = body_start[ia], body_start[ia + 1], body_start[ib], body_start[ib + 1]
             d = _pair_distance(placed_a[c], placed_b[c], prim_r, a0, a1, b0, b1, best_n, best_a, best_b)
-            sample, slack = c, d - bound[ia] - bound[ib] - required[p]
-            if slack < 0.0 <= d - required[p]:  # the waypoint is clear, the window bound is not: the fine phases
+            sample, slack = c, d - rel_bound[j, p] - required[p]
+            if slack < 0.0:  # the shifts of both bodies to the window's edges
+                if not edges:
+                    for k in (lo, hi):
+                        if not have[k]:
+                            fk_one(q_fine[k], parent, rot, trans, axis, kind, q_index, rots_k[k], origins_k[k],
+                                   motion, local)
+                            _place_all(rots_k[k], origins_k[k], prim_a, prim_b, body_start, body_joint, body_centre,
+                                       placed_a[k], placed_b[k], centres[k])
+                            have[k] = True
+                    for b in range(n_body):
+                        s0, s1 = body_start[b], body_start[b + 1]
+                        bound[b] = max(capsule_shift(placed_a[c], placed_b[c], placed_a[lo], placed_b[lo], s0, s1),
+                                       capsule_shift(placed_a[c], placed_b[c], placed_a[hi], placed_b[hi], s0,
+                                                     s1)) + curve_coarse[b]
+                    edges = True
+                slack = max(slack, d - bound[ia] - bound[ib] - required[p])
+            if slack < 0.0 <= d - required[p]:  # the waypoint is clear, the window bounds are not: the fine phases
                 if not window_placed:
                     for k in range(lo, hi + 1):
                         if not have[k]:
@@ -279,7 +351,7 @@ def _self_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                             move[k - lo, b] = capsule_shift(placed_a[k], placed_b[k], placed_a[k + 1],
                                                             placed_b[k + 1], body_start[b], body_start[b + 1])
                     window_placed = True
-                slack = np.inf
+                fine = np.inf
                 for k in range(lo, hi + 1):
                     delta = curve_fine[ia] + curve_fine[ib]
                     for b in (ia, ib):
@@ -291,9 +363,16 @@ def _self_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                         delta += 0.5 * shift
                     here = _pair_distance(placed_a[k], placed_b[k], prim_r, a0, a1, b0, b1, normal, xa, xb)
                     here -= delta + required[p]
-                    if here < slack:
-                        sample, slack = k, here
-                        best_n[:], best_a[:], best_b[:] = normal, xa, xb
+                    if here < fine:
+                        fine = here
+                        if fine > slack:
+                            sample = k
+                            best_n[:], best_a[:], best_b[:] = normal, xa, xb
+                if fine > slack:
+                    slack = fine
+                else:  # the waypoint's witness stays (its bound was the tighter)
+                    sample = c
+                    _pair_distance(placed_a[c], placed_b[c], prim_r, a0, a1, b0, b1, best_n, best_a, best_b)
             out_slack[j, p], out_sample[j, p] = slack, sample
             if want_jac:
                 row_a[:] = 0.0

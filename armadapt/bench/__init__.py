@@ -14,7 +14,7 @@ import os
 
 from .harness import Section
 
-SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "loop", "replay")
+SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "loop", "replay", "study")
 
 
 def machine() -> str:

@@ -34,7 +34,25 @@ def run(quick: bool = False) -> Section:
     sec.add_timing("predict: 50 particles x 20 steps (1 s at 50 ms)",
                    measure(lambda: pred.predict(1.0, 0.05, 50), repeats=100 if quick else 2000), target=1e-3)
     _whole_arm(sec, quick)
+    _people(sec, quick)
     return sec
+
+
+def _people(sec: Section, quick: bool) -> None:
+    """Every simulated person type: learn 10 robot-free cycles, score the next minute
+    (:func:`armadapt.sim.people.score`), averaged over seeds."""
+    from ..sim.people import PERSON_TYPES, score
+
+    seeds = (0,) if quick else (0, 1, 2, 3, 4)
+    for kind in PERSON_TYPES:
+        rows = [score(kind, seed=s) for s in seeds]
+        coverage = [r["coverage"] for r in rows]
+        sec.add(f"person '{kind}' ({len(seeds)} seeds): goal error, intention by 40 % of the reach, "
+                "0.5 s coverage (worst seed), energy score",
+                f"{100 * np.mean([r['goal_error'] for r in rows]):.1f} cm, {100 * np.nanmean([r['intention'] for r in rows]):.0f} %, "
+                f"{100 * np.mean(coverage):.1f} % ({100 * min(coverage):.1f} %), "
+                f"{100 * np.mean([r['energy'] for r in rows]):.1f} cm", "coverage >= 90 % every seed",
+                min(coverage) >= 0.9)
 
 
 def _whole_arm(sec: Section, quick: bool) -> None:

@@ -22,9 +22,10 @@ import numpy as np
 from .._io import parse_json, read_text, write_text_atomic
 from ..errors import ArmadaptError, InputError
 from ..prediction import Prediction
-from .belief import BeliefTracker, TransitionModel
-from .forecast import ForecastState, forecast
 from .arm import ArmModel
+from .belief import BeliefTracker, TransitionModel
+from .calibration import ForecastCalibration
+from .forecast import ForecastState, forecast
 from .goals import Arrival, Departure, GoalComponent, GoalTracker, IncrementalGMM
 from .kalman import HandFilter
 
@@ -77,6 +78,7 @@ class HumanPredictor:
         self._ids: list[int] = []
         self._last_t = -math.inf
         self._reach = _ReachTiming()
+        self.calibration = ForecastCalibration(seed=seed)
         self._left_at: tuple[float, np.ndarray] | None = None
         self.n_observations = 0
         self._refresh_goal_cache()
@@ -147,6 +149,16 @@ class HumanPredictor:
         if self._ids and self.moving and 0.0 < dt < 0.5:
             pos, vel = self.filter.position, self.filter.velocity
             self.belief_tracker.update(self._goal_means, pos - vel * dt, pos, self.filter.speed, dt, self._spread)
+        self._calibrate(t, p)
+
+    def _calibrate(self, t: float, p) -> None:
+        """Score due probes against a seen hand; make a new probe when one is due and the
+        predictor knows goals (:mod:`armadapt.human.calibration`)."""
+        cal = self.calibration
+        if np.all(np.isfinite(p)):
+            cal.mature(t, self.filter.position)
+        if self._ids and cal.due(t):
+            cal.probe(t, self.forecast_state(calibrated=False), forecast)
 
     def observe_arm(self, t: float, wrist, elbow=None, shoulder=None) -> None:
         """Keep the shoulder marker (low-pass filtered) and the swivel the elbow marker
@@ -257,14 +269,17 @@ class HumanPredictor:
         gen = self.rng if rng is None else np.random.default_rng(rng)
         return forecast(self.forecast_state(), horizon, dt, int(n_particles), gen)
 
-    def forecast_state(self) -> ForecastState:
-        """What a forecast needs, now (see :mod:`armadapt.human.forecast`)."""
+    def forecast_state(self, calibrated: bool = True) -> ForecastState:
+        """What a forecast needs, now (see :mod:`armadapt.human.forecast`); the hand's
+        radius includes the learned calibration margin unless ``calibrated`` is False."""
         if not self.filter.initialized:
             raise ArmadaptError("predict needs at least one observation of the hand")
         t0 = self._last_t
         p0, v0 = self.filter.position, self.filter.velocity
         p0 = p0 + v0 * (t0 - self.filter.time)  # the estimate is at the filter's time; bring it to t0
         radius = self.params.hand_radius + self.params.uncertainty_sigmas * self.filter.position_std
+        if calibrated:
+            radius += self.calibration.margin
         par = self.params
         common = dict(omega=0.0, accel_std=par.accel_std, dwell_sigma=par.dwell_sigma,
                       velocity_spread=par.velocity_spread, arrive_radius=par.arrive_radius, substeps=par.substeps)
@@ -306,6 +321,7 @@ class HumanPredictor:
             "history": list(self.history),
             "reach_timing": self._reach.to_dict(),
             "filter": self.filter.state_dict(),
+            "calibration": self.calibration.to_dict(),
         }
 
     def save(self, path) -> Path:
@@ -343,6 +359,8 @@ class HumanPredictor:
                    transitions=TransitionModel.from_dict(doc["transitions"]), **kwargs)
         pred.history = [int(h) for h in doc["history"]]
         pred._reach = _ReachTiming.from_dict(doc["reach_timing"])
+        if "calibration" in doc:  # models saved before the calibration start without one
+            pred.calibration = ForecastCalibration.from_dict(doc["calibration"], kwargs.get("seed", 0))
         pred._sync_goals()
         pred._refresh_goal_cache()
         pred.belief_tracker.reset(pred.transitions.prior(pred.history, pred._ids))

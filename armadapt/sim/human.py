@@ -45,6 +45,13 @@ class HumanParams:
     dwell_sigma: float = 0.3  # log-sd of dwell times
     wait_step: float = 0.1  # s, how long a blocked person waits before looking again
     patience: float = 8.0  # s: after waiting this long the person reaches anyway
+    # how this person moves and reacts (see armadapt.sim.people for the family)
+    speed_skew: float = 1.0  # reach profile s(tau^skew): < 1 peaks early and lands slowly
+    wiggle: float = 0.0  # second-harmonic path bend as a fraction of the distance (S-shaped paths)
+    marker_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, marker from the wrist joint
+    hesitation: float = 0.0  # chance that a reach stops part-way for a moment
+    hesitation_time: float = 0.35  # s, mean length of such a stop
+    reaction: str = "wait"  # blocked by the robot: "wait", "ignore" (reaches anyway), "evade" (pulls back)
     # the arm (None: the person is a hand alone); world frame, the person facing -x
     shoulder: tuple[float, float, float] | None = None  # m, the working arm's shoulder when seated upright
     upper_arm: float = 0.32  # m, shoulder to elbow
@@ -73,15 +80,19 @@ class Segment:
     start: np.ndarray
     end: np.ndarray
     goal: str
-    kind: str  # "reach", "dwell" or "wait"
+    kind: str  # "reach", "dwell", "wait", "hesitate" (a stop part-way) or "evade" (a pull-back)
     bump: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tremor_phase: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    skew: float = 1.0  # time warp of the reach profile
+    wiggle: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    partial: bool = False  # a reach that stops short of its goal (a hesitation follows)
 
     def position(self, t: float, tremor: float = 0.0) -> np.ndarray:
-        if self.kind == "reach":
-            tau = min(max((t - self.t0) / (self.t1 - self.t0), 0.0), 1.0)
+        if self.kind in ("reach", "evade"):
+            tau = min(max((t - self.t0) / (self.t1 - self.t0), 0.0), 1.0) ** self.skew
             s = tau**3 * (10 - 15 * tau + 6 * tau * tau)
-            return self.start + s * (self.end - self.start) + np.sin(np.pi * s) * self.bump
+            return (self.start + s * (self.end - self.start) + np.sin(np.pi * s) * self.bump
+                    + np.sin(2 * np.pi * s) * self.wiggle)
         # smooth tremor that starts from zero, so the path stays continuous
         phase = 2 * np.pi * np.array([1.1, 1.7, 2.3]) * (t - self.t0) + self.tremor_phase
         return self.end + tremor * (np.sin(phase) - np.sin(self.tremor_phase))
@@ -138,7 +149,36 @@ class SimulatedHuman:
         normal = up - (up @ direction) * direction
         normal /= max(np.linalg.norm(normal), 1e-9)
         bump = self.rng.uniform(*p.curvature) * dist * normal
-        return Segment(t0, t0 + duration, start, end, goal, "reach", bump)
+        wiggle = np.zeros(3)
+        if p.wiggle > 0.0:
+            side = np.cross(direction, normal)
+            wiggle = self.rng.uniform(-1.0, 1.0) * p.wiggle * dist * side
+        return Segment(t0, t0 + duration, start, end, goal, "reach", bump, skew=p.speed_skew, wiggle=wiggle)
+
+    def _with_hesitation(self, reach: Segment) -> list[Segment]:
+        """``reach``, or (with chance ``hesitation``) the same reach stopping part-way for
+        a moment, then going on to its goal."""
+        p = self.params
+        if p.hesitation <= 0.0 or self.rng.random() >= p.hesitation:
+            return [reach]
+        share = self.rng.uniform(0.3, 0.6)
+        t_mid = reach.t0 + share * (reach.t1 - reach.t0)
+        mid = reach.position(t_mid)
+        first = Segment(reach.t0, t_mid, reach.start, mid, reach.goal, "reach", share * reach.bump, skew=reach.skew,
+                        partial=True)
+        pause = p.hesitation_time * np.exp(0.4 * self.rng.standard_normal() - 0.08)
+        stop = Segment(t_mid, t_mid + pause, mid, mid, reach.goal, "hesitate",
+                       tremor_phase=self.rng.uniform(0, 2 * np.pi, 3))
+        rest = reach.t1 - t_mid
+        second = Segment(t_mid + pause, t_mid + pause + rest, mid, reach.end, reach.goal, "reach",
+                         (1.0 - share) * reach.bump, skew=reach.skew)
+        return [first, stop, second]
+
+    def _evasion(self, t0: float, here: np.ndarray, goal: str) -> Segment:
+        """A blocked evasive person pulls the hand back toward the body (+x, up) and waits."""
+        retreat = here + np.array([0.15, 0.0, 0.08]) + self.rng.normal(0.0, 0.02, 3)
+        duration = 0.45 * np.exp(0.15 * self.rng.standard_normal())
+        return Segment(t0, t0 + duration, here, retreat, goal, "evade")
 
     def _next_goal(self) -> str:
         """The next goal of the task; a new cycle starts when the plan runs out."""
@@ -160,14 +200,18 @@ class SimulatedHuman:
                 self.segments.append(self._dwell(last.t1, last.goal, here))
                 continue
             goal = self._pending_goal or self._next_goal()
-            if self.may_reach is not None and not self.may_reach(goal, last.t1):
+            heeds = self.may_reach is not None and self.params.reaction != "ignore"
+            if heeds and not self.may_reach(goal, last.t1):
                 goal = self._alternative(goal, last.t1)
             if goal is None:
-                self.segments.append(self._dwell(last.t1, last.goal, here, "wait", self.params.wait_step))
+                if self.params.reaction == "evade" and last.kind not in ("evade", "wait"):
+                    self.segments.append(self._evasion(last.t1, here, self._pending_goal or last.goal))
+                else:
+                    self.segments.append(self._dwell(last.t1, last.goal, here, "wait", self.params.wait_step))
                 continue
             self._pending_goal = None
             self._waited = 0.0
-            self.segments.append(self._reach(last.t1, here, goal))
+            self.segments.extend(self._with_hesitation(self._reach(last.t1, here, goal)))
 
     def _alternative(self, blocked: str, t: float) -> str | None:
         """A blocked person takes another goal the task allows now (free order), or
@@ -305,7 +349,11 @@ class SimulatedHuman:
             self._dropping = self.rng.random() < start
         if self._dropping:
             return np.full(3, np.nan)
-        return self.position(t) + self.rng.normal(0.0, p.marker_noise / np.sqrt(3.0), 3)
+        return self.marker(t) + self.rng.normal(0.0, p.marker_noise / np.sqrt(3.0), 3)
+
+    def marker(self, t: float) -> np.ndarray:
+        """Where the wrist marker truly is at time ``t`` (m): the wrist plus its offset."""
+        return self.position(t) + np.asarray(self.params.marker_offset, dtype=float)
 
     def stream(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
         """Sample times (n,) and observations (n, 3) for the next ``duration`` seconds."""

@@ -27,6 +27,7 @@ from ..robot import Robot
 from ..scene import Scene, goal_option
 from .human import HumanParams, SimulatedHuman
 from .metrics import run_metrics
+from .people import person_params
 from .run import FORMAT_NAME, FORMAT_VERSION, Run
 
 MODES = ("none", "spatial", "temporal", "hybrid")
@@ -42,7 +43,13 @@ def _robot(name: str) -> Robot:
 
 
 def human_params(scene: Scene) -> HumanParams:
+    """The simulated person of ``scene``: its ``[human]`` values, as the person type it
+    names (``human.person``, :mod:`armadapt.sim.people`) moves and reacts."""
     h = scene.human
+    return person_params(h.person, _scene_person(h))
+
+
+def _scene_person(h) -> HumanParams:
     return HumanParams(rate=h.rate, marker_noise=h.marker_noise, dropout=h.dropout, reach_base=h.reach_base,
                        reach_per_metre=h.reach_per_metre, dwell=dict(h.dwell), shoulder=h.shoulder,
                        upper_arm=h.upper_arm, forearm=h.forearm, upper_arm_radius=h.upper_arm_radius,
