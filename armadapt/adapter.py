@@ -49,6 +49,7 @@ caps the speed as a last resort, and a hand that has not been seen for
 
 from __future__ import annotations
 
+import logging
 import math
 import time as _time
 from dataclasses import dataclass
@@ -68,6 +69,8 @@ from .replan import Replanner, ReplanRequest, ReplanResult
 from .status import Reason, Status, Word
 from .wire import decode_reply, encode_result
 from .worker import Failure, InlineWorker, ProcessWorker
+
+log = logging.getLogger(__name__)
 
 MODES = ("none", "spatial", "temporal", "hybrid")
 STOP_FRACTION = 2e-3  # of the nominal rate: below this the arm counts as stopped
@@ -363,6 +366,7 @@ class Adapter:
         end = self.motions[self.motion].trajectory(self.weights, [1.0])[0]
         tool = float(np.linalg.norm(self.robot.tool_position(end) - self.robot.tool_position(self.goal)))
         self.arrivals.append(Arrival(self.motion, t, float(np.abs(end - self.goal).max()), tool))
+        log.info("t=%.2f s: motion %d finished, %.1f mm from its taught end at the tool", t, self.motion, 1e3 * tool)
         self.dwell_until = t + self.dwells[self.motion]
 
     def _nominal(self) -> float:

@@ -51,7 +51,8 @@ _positive, _non_negative = _number(positive=True), _number(positive=False)
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="armadapt", description=__doc__.splitlines()[0].replace("``", ""))
     parser.add_argument("--version", action="version", version=f"armadapt {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log what the library does")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log what the library does: -v what happens, -vv every replan")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("teach", help="turn recorded joint trajectories into a ProMP file")
@@ -111,7 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_study)
 
     p = sub.add_parser("bench", help="the benchmarks behind BENCHMARKS.md")
-    p.add_argument("sections", nargs="*", help="sections to run (default: all)")
+    from .bench import SECTIONS
+
+    p.add_argument("sections", nargs="*", metavar="SECTION",
+                   help=f"sections to run: {', '.join(SECTIONS)} (default: all). Example: armadapt bench human spatial")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke test, not a measurement)")
     p.set_defaults(func=_cmd_bench)
     return parser
@@ -198,7 +202,8 @@ def _cmd_bench(args) -> int:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
+    level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
+    logging.basicConfig(level=level, format="%(name)s: %(message)s")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

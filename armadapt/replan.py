@@ -11,6 +11,7 @@ plans the phase rate (:class:`~armadapt.TemporalScaler`), and answers with a
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -21,6 +22,8 @@ from .adapt.temporal import RateSchedule, TemporalScaler
 from .human.forecast import ForecastState, forecast
 from .obstacle import ObstacleSet
 from .prediction import Prediction
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,5 +100,7 @@ class Replanner:
             scaler.update(req.phase, plan, pred)
             schedule = scaler.schedule()
         self._epoch = req.epoch
+        log.debug("replan %d: motion %d at phase %.3f: %s (%.2f ms)", req.id, req.motion, req.phase,
+                  status or "scaled", 1e3 * (time.perf_counter() - start))
         return ReplanResult(req.id, req.motion, weights, status, clearance, schedule, pred,
                             time.perf_counter() - start)

@@ -16,6 +16,7 @@ Collision models (see :mod:`armadapt.capsules` and :mod:`armadapt.clearance`):
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
@@ -33,6 +34,8 @@ from .capsules import build_capsule_model
 from .clearance import CapsuleClearance, Clearance, MeshClearance, TrajectoryClearance
 from .errors import RobotError
 from .kinematics import JointChain
+
+log = logging.getLogger(__name__)
 
 COLLISION_MODELS = ("capsules", "mesh")
 DEFAULT_ACCELERATION = 10.0  # rad/s^2 when neither URDF nor TOML says (URDF has no field)
@@ -347,6 +350,8 @@ class Robot:
             home=home_q, tool_frame=frame, disabled_pairs=disabled, collision=collision, urdf_xml=xml,
             package_dirs=dirs, enclosure=enclosure,
         )
+        log.info("%s: %d joints, %d bodies, %d self-collision pairs, tool frame %s", robot.name, robot.nq,
+                 len(body_names), len(robot.self_pairs), frame)
         robot._recipe = dict(urdf=urdf if _is_xml(urdf) else str(urdf_path), srdf=None if srdf is None else str(srdf),
                              package_dirs=tuple(str(d) for d in package_dirs), joints=joints,
                              lock=dict(lock or {}), capsules=None if capsules is None else str(capsules),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import io
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -12,6 +13,8 @@ import numpy as np
 from ._io import atomic_path, check_writable_target
 from .demos import Demo, load_demos
 from .promp import FitReport, ProMP
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,8 @@ def teach(
     demos = load_demos(paths, robot=robot, topic=topic)
     promp = ProMP.fit(demos, n_basis=n_basis, ridge=ridge)
     report = promp.fit_report(demos)
+    log.info("fitted %d demonstrations of %d joints with %d basis functions", len(demos), promp.n_joints,
+             promp.n_basis)
     png = render_fit_plot(promp, demos) if plot is not None else None
     promp.save(output)
     if png is not None:

@@ -38,3 +38,35 @@ def test_the_package_says_it_is_typed():
     from importlib.resources import files
 
     assert files("armadapt").joinpath("py.typed").is_file()
+
+
+def test_verbose_flags_turn_on_the_library_s_loggers(tmp_path):
+    """``-v`` logs what happens (INFO: the robot loaded, the fit), ``-vv`` also DEBUG."""
+    from pathlib import Path
+
+    demos = sorted((Path(__file__).parents[1] / "scenes" / "pick_place" / "demos").glob("F_to_E_0*.csv"))[:3]
+    out = tmp_path / "m.json"
+    code = ("import sys, logging; from armadapt.cli import main; "
+            f"sys.exit(main(sys.argv[1:]))")
+    args = [sys.executable, "-c", code, "teach", *map(str, demos), "--robot", "panda", "-o", str(out)]
+    quiet = subprocess.run(args, capture_output=True, text=True, check=True)
+    assert "armadapt.teach" not in quiet.stderr
+    loud = subprocess.run(args[:3] + ["-v"] + args[3:], capture_output=True, text=True, check=True)
+    assert "armadapt.teach: fitted 3 demonstrations of 7 joints" in loud.stderr
+    assert "armadapt.robot: panda: 7 joints" in loud.stderr
+
+
+def test_a_replan_is_logged_at_debug_level(caplog):
+    import logging
+
+    import numpy as np
+
+    from armadapt.scene import Scene
+
+    robot, motions = aa.Robot.load("panda"), Scene.load("pick_place").load_motions()
+    with caplog.at_level(logging.DEBUG, logger="armadapt"):
+        adapter = aa.Adapter(robot, motions, aa.HumanPredictor(), "hybrid")
+        for k in range(12):
+            adapter.step(0.01 * (k + 1), np.array([1.2, 0.0, 0.3]))
+        adapter.close()
+    assert any(r.name == "armadapt.replan" and "replan" in r.getMessage() for r in caplog.records)

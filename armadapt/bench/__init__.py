@@ -12,8 +12,6 @@ import importlib
 import platform
 import os
 
-from .harness import Section
-
 SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "loop", "replay", "study")
 
 
@@ -43,7 +41,7 @@ def run_bench(sections=(), quick: bool = False) -> int:
     print(f"# armadapt bench{' (quick: not a measurement)' if quick else ''}\n\nMachine: {machine()}\n")
     for name in names:
         module = importlib.import_module(f".{name}", __name__)
-        section: Section = module.run(quick)
+        section = module.run(quick)  # a harness.Section
         print(section.markdown())
         print()
     return 0

@@ -12,6 +12,7 @@ into a :class:`~armadapt.sim.run.Run` with its metrics.
 
 from __future__ import annotations
 
+import logging
 import functools
 
 import numpy as np
@@ -29,6 +30,8 @@ from .human import HumanParams, SimulatedHuman
 from .metrics import run_metrics
 from .people import person_params
 from .run import FORMAT_NAME, FORMAT_VERSION, Run
+
+log = logging.getLogger(__name__)
 
 MODES = ("none", "spatial", "temporal", "hybrid")
 PREDICTION_STEPS = slice(None, None, 2)  # every 2nd forecast step is recorded
@@ -172,6 +175,9 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
         "stations": {k: v.tolist() for k, v in scene.stations.items()},
         "metrics": metrics,
     }
+    log.info("%s seed %d: %.1f s simulated, %d robot motions, min separation %.3f m, %.2f s in the margin",
+             mode, seed, float(arrays["t"][-1]), metrics["robot_motions"], metrics["min_separation"],
+             metrics["time_in_margin"])
     return Run(header, arrays)
 
 

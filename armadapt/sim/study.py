@@ -18,6 +18,7 @@ last line of a killed study is ignored).
 
 from __future__ import annotations
 
+import logging
 import csv
 import itertools
 import json
@@ -29,6 +30,8 @@ from pathlib import Path
 from .._io import read_toml
 from ..errors import ArmadaptError, InputError, SceneError
 from .runner import MODES
+
+log = logging.getLogger(__name__)
 
 WALL_METRICS = ("replan_median", "replan_p99", "replan_overruns")  # the machine's, not the run's
 KEY_COLUMNS = ("scene", "mode", "seed", "params")
@@ -236,6 +239,7 @@ def run_study(scene, output, seeds: int, modes=MODES, params: dict | None = None
         task = bar.add_task("simulating", total=len(todo))
 
         def finished(row: dict) -> None:
+            log.info("finished %s seed %d %s", row["mode"], row["seed"], row["params"])
             table.append(row)
             done.append(row)
             bar.advance(task)
