@@ -1,4 +1,4 @@
-"""The ``armadapt`` command: teach, simulate, study, play, demo, bench.
+"""The ``armadapt`` command: teach, simulate, study, play, demo, scenes, bench.
 
 Errors a user can cause are printed as one line on stderr and exit with status 2;
 nothing half-written is left behind.
@@ -94,6 +94,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", default="pick_place", help="scene file or shipped scene name (default pick_place)")
     p.set_defaults(func=_cmd_demo)
 
+    p = sub.add_parser("scenes", help="list the shipped scenes, or copy one (with its demos and ProMPs) to a folder",
+                       description="Without a name: list the shipped scenes. With one: copy it, with its demos "
+                                   "and ProMP files, so that its paths work after pip install. Example: armadapt "
+                                   "scenes pick_place -o my-cell")
+    p.add_argument("name", nargs="?", help="the scene to copy (default: list them)")
+    p.add_argument("-o", "--output", default=".", help="folder to copy into (default: the current folder)")
+    p.set_defaults(func=_cmd_scenes)
+
     p = sub.add_parser("study", help="a grid of simulated runs (seeds x modes x parameters), its table and statistics",
                        description="Run every combination of --param values in every mode for every seed, on all "
                                    "local cores or an existing Dask cluster; finished runs in DIR/results.csv are "
@@ -131,6 +139,18 @@ def _cmd_teach(args) -> int:
     print(format_report(result, args.output))
     if args.plot:
         print(f"plot written to {args.plot}")
+    return 0
+
+
+def _cmd_scenes(args) -> int:
+    from .scene import copy_scene, shipped_scenes
+
+    if args.name is None:
+        for name, description, path in shipped_scenes():
+            print(f"{name:14s} {description}  ({path})")
+        return 0
+    target = copy_scene(args.name, args.output)
+    print(f"scene copied to {target}: armadapt simulate {target} --mode hybrid -o run.npz")
     return 0
 
 

@@ -230,6 +230,39 @@ def _parse(path: Path, doc: dict) -> Scene:
                  base_yaw, stations, motion_files, tuple(sequence), dwell, human, adapter, simulation, obstacles)
 
 
+def shipped_scenes() -> list[tuple[str, str, Path]]:
+    """(name, description, file) of every scene that ships with armadapt."""
+    out = []
+    for path in sorted(data_dir("scenes").glob("*.toml")):
+        scene = Scene.load(path)
+        out.append((scene.name, scene.description, path))
+    return out
+
+
+def copy_scene(name: str, folder) -> Path:
+    """Copy the shipped scene ``name`` (its TOML file and the folder of the same name
+    with its demonstrations and ProMP files) into ``folder``; returns the copied scene
+    file, checked to load. An existing file of the same name is not overwritten."""
+    import shutil
+
+    source = data_dir("scenes") / f"{name}.toml"
+    if not source.exists():
+        names = ", ".join(n for n, _, _ in shipped_scenes())
+        raise SceneError(f"no shipped scene {name!r}{did_you_mean(name, names.split(', '))} (shipped: {names})")
+    folder = Path(folder)
+    target = folder / source.name
+    extra = source.with_suffix("")
+    for path in (target, folder / extra.name):
+        if path.exists():
+            raise SceneError(f"{path}: exists already; copy into another folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    if extra.is_dir():
+        shutil.copytree(extra, folder / extra.name)
+    shutil.copy2(source, target)
+    Scene.load(target)
+    return target
+
+
 def _human(doc, stations, fail) -> HumanSpec:
     if not isinstance(doc, dict):
         fail("[human] must be a table")

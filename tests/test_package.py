@@ -70,3 +70,24 @@ def test_a_replan_is_logged_at_debug_level(caplog):
             adapter.step(0.01 * (k + 1), np.array([1.2, 0.0, 0.3]))
         adapter.close()
     assert any(r.name == "armadapt.replan" and "replan" in r.getMessage() for r in caplog.records)
+
+
+def test_scenes_lists_and_copies_a_working_scene(tmp_path, capsys):
+    from armadapt.cli import main
+    from armadapt.sim.runner import simulate
+
+    assert main(["scenes"]) == 0
+    assert "pick_place" in capsys.readouterr().out
+    assert main(["scenes", "pick_place", "-o", str(tmp_path / "cell")]) == 0
+    copied = tmp_path / "cell" / "pick_place.toml"
+    assert len(list((tmp_path / "cell" / "pick_place" / "demos").glob("*.csv"))) >= 2
+    run = simulate(copied, "none", 0, shared_cycles=1)  # its own motions, from the copy
+    assert run.metrics["robot_motions"] >= 1 and str(tmp_path) in run.header["motion_files"][0]
+    assert main(["scenes", "pick_place", "-o", str(tmp_path / "cell")]) == 2  # nothing overwritten
+    assert "exists already" in capsys.readouterr().err
+
+
+def test_the_control_loop_example_ships_and_runs():
+    out = subprocess.run([sys.executable, "-m", "armadapt.examples.control_loop", "--rate", "100", "--seconds", "2",
+                          "--fast"], capture_output=True, text=True, check=True, timeout=300).stdout
+    assert "200 cycles at 100 Hz" in out and "largest ratio to the limits" in out

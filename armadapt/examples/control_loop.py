@@ -1,4 +1,3 @@
-#!/usr/bin/env python
 """A robot control script: a fixed-rate loop that calls ``Adapter.step`` every cycle.
 
 On a real cell, ``read_hand()`` returns the newest wrist marker sample from the motion
@@ -8,9 +7,9 @@ acceleration to the robot's controller. Here the hand comes from the simulated p
 of the pick-and-place scene at ``--marker-rate`` and the commands are only checked, so
 the script runs anywhere:
 
-    python tools/control_loop_example.py --rate 1000 --seconds 10   # 1 kHz, markers at 100 Hz
-    python tools/control_loop_example.py --rate 100 --fast          # as fast as it goes
-    python tools/control_loop_example.py --seconds 60 --view        # and watch it in meshcat
+    python -m armadapt.examples.control_loop --rate 1000 --seconds 10   # 1 kHz, markers at 100 Hz
+    python -m armadapt.examples.control_loop --rate 100 --fast          # as fast as it goes
+    python -m armadapt.examples.control_loop --seconds 60 --view        # and watch it in meshcat
 
 It prints its cycle statistics at the end: how long ``step`` took (median, p99, p99.9,
 max), how many cycles overran the period, and how close the command stream came to
@@ -37,15 +36,17 @@ from armadapt.sim.human import SimulatedHuman
 from armadapt.sim.runner import human_params, learn_human
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rate", type=float, default=1000.0, help="control rate (Hz)")
-    parser.add_argument("--marker-rate", type=float, default=100.0, help="motion capture rate (Hz)")
-    parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--mode", default="hybrid", choices=("none", "spatial", "temporal", "hybrid"))
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m armadapt.examples.control_loop",
+                                     description=__doc__.splitlines()[0].replace("``", ""))
+    parser.add_argument("--rate", type=float, default=1000.0, help="control rate (Hz, default 1000)")
+    parser.add_argument("--marker-rate", type=float, default=100.0, help="motion capture rate (Hz, default 100)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="how long to run (s, default 10)")
+    parser.add_argument("--mode", default="hybrid", choices=("none", "spatial", "temporal", "hybrid"),
+                        help="adaptation mode (default hybrid)")
     parser.add_argument("--fast", action="store_true", help="do not wait for the wall clock")
     parser.add_argument("--view", action="store_true", help="draw the cell live in meshcat")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     scene = Scene.load("pick_place")
     robot = aa.Robot.load(scene.robot)

@@ -1,0 +1,1 @@
+"""Runnable examples that ship with the package: ``python -m armadapt.examples.control_loop``."""
