@@ -68,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="simulate a scene in one mode and write a run file")
     p.add_argument("scene", metavar="SCENE.toml", help="scene file (or a shipped scene name: pick_place)")
     p.add_argument("--mode", default="spatial", choices=("none", "spatial", "temporal", "hybrid"))
-    p.add_argument("--seed", type=_integer(0), default=0, help="the run's seed: the person and the forecast (default 0)")
+    p.add_argument("--seed", type=_integer(0), default=0,
+                   help="the run's seed: the person and the forecast (default 0)")
     p.add_argument("--cycles", type=_count, default=None, help="shared task cycles (default: the scene's)")
     p.add_argument("-o", "--output", required=True, metavar="RUN.npz")
     p.set_defaults(func=_cmd_simulate)

@@ -63,7 +63,8 @@ class Obstacle:
         want = {"box": 3, "sphere": 1, "cylinder": 2, "plane": 0, "capsule": 2}[self.kind]
         size = tuple(float(s) for s in self.size)
         if len(size) != want or not all(math.isfinite(s) and s > 0 for s in size):
-            raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} positive sizes (m), got {self.size!r}")
+            raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} positive sizes (m), "
+                             f"got {self.size!r}")
         rot = np.array(self.rotation, dtype=float)
         pos = np.array(self.position, dtype=float)
         if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
@@ -130,7 +131,8 @@ class Obstacle:
         if extra:
             first = sorted(extra)[0]
             raise InputError(f"{where}: unknown keys {sorted(extra)} for a {kind}"
-                             f"{did_you_mean(first, allowed[kind] | {'name', 'margin'})} (known: {sorted(allowed[kind])})")
+                             f"{did_you_mean(first, allowed[kind] | {'name', 'margin'})} "
+                             f"(known: {sorted(allowed[kind])})")
         try:
             shape = cls._shape_from_dict(kind, doc, where, name)
         except KeyError as exc:

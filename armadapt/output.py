@@ -118,7 +118,7 @@ class JerkLimitedOutput:
         return Output(self.q.copy(), self.qd.copy(), self.qdd.copy())
 
     def _step(self, dt: float) -> Output:
-        inp, out = self._inp, self._out
+        inp = self._inp
         inp.current_position = self.q.tolist()
         inp.current_velocity = self.qd.tolist()
         inp.current_acceleration = self.qdd.tolist()

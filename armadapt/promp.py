@@ -277,7 +277,8 @@ class ProMP:
         # exact conditioning leaves Sigma' singular along the constrained directions;
         # a tiny floor keeps it positive definite for sampling and Cholesky solves
         sigma.flat[:: d * n + 1] += 1e-10 * max(float(np.trace(self.sigma_w)) / (d * n), 1e-300)
-        return ProMP(self.joint_names, self.basis, mu, sigma, self.noise, self.duration, self.demo_weights, dict(self.source))
+        return ProMP(self.joint_names, self.basis, mu, sigma, self.noise, self.duration, self.demo_weights,
+                     dict(self.source))
 
     def pass_through(self, z: float, q, dq=None) -> np.ndarray:
         """Weights closest to ``mu_w`` that pass through ``q`` (and ``dq``, d q / d z) at
@@ -377,7 +378,7 @@ class ProMP:
         duration = float(np.mean([demo.t[-1] - demo.t[0] for demo in demos]))
         source = {
             "demos": [str(demo.source) for demo in demos],
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "armadapt_version": _version(),
             "ridge": float(ridge),
             "cov_reg": float(cov_reg),

@@ -182,7 +182,8 @@ def read_spec(path: Path) -> RobotSpec:
     known = {"name", "description", "urdf", "srdf", "joints", "lock", "tool_frame", "home", "limits", "collision"}
     unknown = sorted(set(doc) - known)
     if unknown:
-        raise RobotError(f"{path}: unknown key {unknown[0]!r}{did_you_mean(unknown[0], known)} (known: {sorted(known)})")
+        raise RobotError(f"{path}: unknown key {unknown[0]!r}{did_you_mean(unknown[0], known)} "
+                         f"(known: {sorted(known)})")
     if "urdf" not in doc or not isinstance(doc["urdf"], str):
         raise RobotError(f"{path}: 'urdf' (a path or package:// URI) is required")
     dirs = tuple(default_package_dirs())
@@ -521,7 +522,7 @@ class Robot:
         ch = self.chain
         caps = self.capsule_clearance
         bound = np.zeros((engine.n_bodies, self.nq))
-        for b, name in enumerate(engine.body_names):
+        for b in range(len(engine.body_names)):
             if engine is caps:
                 mine = caps.capsules[caps.body_start[b]:caps.body_start[b + 1]]
                 extent = max(max(np.linalg.norm(c.a), np.linalg.norm(c.b)) + c.radius for c in mine)

@@ -8,7 +8,8 @@ mailboxes (:class:`~armadapt.mailbox.Mailbox`), so the control loop makes no sys
 call to hand off a request or to pick up a result: it publishes an immutable
 :class:`~armadapt.replan.ReplanRequest` snapshot (a few kB) and looks for the answer
 without waiting; the newest request wins when the worker falls behind. A pipe carries
-only the start-up handshake, stop and the test hook. The worker is watched: :meth:`health` says whether it is alive, whether its last answer was an error,
+only the start-up handshake, stop and the test hook. The worker is watched: :meth:`health`
+says whether it is alive, whether its last answer was an error,
 and whether an answer is late. :meth:`close` stops it (politely, then by force), is
 idempotent, and leaves no process behind.
 

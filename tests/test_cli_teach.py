@@ -15,7 +15,8 @@ def _write_demo(path, robot, seed, n=120, shift=0.0):
     s = t / t[-1]
     goal = robot.home + np.array([0.4, 0.2, -0.3, 0.3, 0.2, -0.2, 0.3]) + 0.05 * rng.standard_normal(7)
     q = robot.home + np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, goal - robot.home) + shift
-    lines = ["time," + ",".join(robot.joint_names)] + [",".join(repr(float(v)) for v in (tt, *row)) for tt, row in zip(t, q)]
+    lines = ["time," + ",".join(robot.joint_names)]
+    lines += [",".join(repr(float(v)) for v in (tt, *row)) for tt, row in zip(t, q)]
     path.write_text("\n".join(lines) + "\n")
     return path
 

@@ -77,7 +77,8 @@ def test_typos_in_scene_keys_suggest_the_key(tmp_path):
     text = Scene.load("pick_place").path.read_text()
     base = Scene.load("pick_place").path.parent
     path = tmp_path / "s.toml"
-    path.write_text(text.replace("pause_distance =", "pause_distanse =").replace('"pick_place/', f'"{base}/pick_place/'))
+    text = text.replace("pause_distance =", "pause_distanse =")
+    path.write_text(text.replace('"pick_place/', f'"{base}/pick_place/'))
     with pytest.raises(ArmadaptError, match="human.pause_distanse: unknown key, did you mean 'pause_distance'"):
         Scene.load(path)
 

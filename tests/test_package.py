@@ -47,7 +47,7 @@ def test_verbose_flags_turn_on_the_library_s_loggers(tmp_path):
     demos = sorted((Path(__file__).parents[1] / "scenes" / "pick_place" / "demos").glob("F_to_E_0*.csv"))[:3]
     out = tmp_path / "m.json"
     code = ("import sys, logging; from armadapt.cli import main; "
-            f"sys.exit(main(sys.argv[1:]))")
+            "sys.exit(main(sys.argv[1:]))")
     args = [sys.executable, "-c", code, "teach", *map(str, demos), "--robot", "panda", "-o", str(out)]
     quiet = subprocess.run(args, capture_output=True, text=True, check=True)
     assert "armadapt.teach" not in quiet.stderr

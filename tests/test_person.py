@@ -236,7 +236,8 @@ def _scene_with(tmp_path, old: str, new: str) -> Scene:
     text = Scene.load("pick_place").path.read_text()
     assert old in text
     path = tmp_path / "scene.toml"
-    path.write_text(text.replace(old, new).replace('"pick_place/', f'"{Scene.load("pick_place").path.parent}/pick_place/'))
+    base = Scene.load("pick_place").path.parent
+    path.write_text(text.replace(old, new).replace('"pick_place/', f'"{base}/pick_place/'))
     return Scene.load(path)
 
 

@@ -2,14 +2,13 @@ import json
 
 import numpy as np
 import pytest
+from helpers import smooth_demos
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
 import armadapt as aa
 from armadapt.errors import InputError, PrompFileError
-
-from helpers import smooth_demos
 
 
 def _known_distribution(n_joints=2, n_basis=7, seed=0):

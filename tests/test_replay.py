@@ -232,8 +232,8 @@ def test_a_run_of_another_robot_is_refused_by_name(run, tmp_path):
 def test_the_persons_arm_is_drawn_along_the_recorded_elbow_and_shoulder(panda):
     """A run with an arm: forearm and upper-arm capsules whose frames start at the wrist
     and the elbow and whose y axes point to the elbow and the shoulder, every step."""
-    from armadapt.sim.human import SimulatedHuman, HumanParams
     from armadapt.scene import Scene
+    from armadapt.sim.human import HumanParams, SimulatedHuman
 
     run = synthetic_run(panda)
     human = SimulatedHuman(Scene.load("pick_place").goals(), [["B"], ["C"]], HumanParams(shoulder=(1.25, 0.18, 0.3)),

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 import armadapt as aa
 from armadapt.adapt.self_collision import pair_minimum
-from armadapt.obstacle import segment_points
 from armadapt.adapt.spatial import SpatialDeformer
+from armadapt.obstacle import segment_points
 from armadapt.prediction import Prediction
 from armadapt.scene import Scene
 

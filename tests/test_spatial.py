@@ -6,6 +6,7 @@ speed); "the default budget" is the default 10 ms of modelled time.
 
 import numpy as np
 import pytest
+from helpers import dense_clearance
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -14,7 +15,6 @@ from armadapt.adapt.reference import solve_slsqp
 from armadapt.adapt.spatial import SpatialDeformer
 from armadapt.bench.crossing import _reach, crossing_prediction, crossing_scenes
 from armadapt.bench.obstacles import obstacle_case, taught_motion
-from helpers import dense_clearance
 
 MARGIN = 0.10
 SLACK = 1e-3  # the capsules hold the meshes to within this (robot tests)

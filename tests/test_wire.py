@@ -18,8 +18,15 @@ from armadapt.replan import ReplanRequest, ReplanResult
 from armadapt.scene import Scene
 from armadapt.sim.human import SimulatedHuman
 from armadapt.sim.runner import human_params
-from armadapt.wire import (DEFORMER_STATUSES, SCHEDULE_STATUSES, decode_reply, decode_request, encode_error,
-                           encode_request, encode_result)
+from armadapt.wire import (
+    DEFORMER_STATUSES,
+    SCHEDULE_STATUSES,
+    decode_reply,
+    decode_request,
+    encode_error,
+    encode_request,
+    encode_result,
+)
 from armadapt.worker import Failure
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ..clearance import SphereGroups, distance_jacobian, place_body, body_nearest
+from ..clearance import SphereGroups, body_nearest, distance_jacobian, place_body
 from ..errors import InputError
 from ..kinematics import fk_one
 from ..prediction import Prediction
@@ -65,7 +65,8 @@ class PathClearance:
     """A plan checked against the spheres (lengths in m), per window j and body b.
 
     ``slack`` (J, B): a lower bound of ``distance - margin`` over the window's phases
-    (>= 0 is safe; spheres farther than the activation distance count as that far). It comes from one sample of the window, ``sample`` (J, B) (an index
+    (>= 0 is safe; spheres farther than the activation distance count as that far). It
+    comes from one sample of the window, ``sample`` (J, B) (an index
     into the fine grid: the waypoint, or the worst fine phase of a refined pair,
     ``refined`` (J, B)), whose ``k`` nearest spheres are ``distance`` (J, B, k) (nearest
     first, inf for none) and ``sphere`` (J, B, k) (-1 for none), with Jacobians
@@ -303,7 +304,8 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                                             pa[k - lo], pb[k - lo])
                     pc[k - lo, 0], pc[k - lo, 1], pc[k - lo, 2] = x0, x1, x2
                     if k > lo:
-                        move[k - lo - 1] = capsule_shift(pa[k - lo - 1], pb[k - lo - 1], pa[k - lo], pb[k - lo], start, stop)
+                        move[k - lo - 1] = capsule_shift(pa[k - lo - 1], pb[k - lo - 1], pa[k - lo], pb[k - lo],
+                                                         start, stop)
                 slack = np.inf
                 for k in range(lo, hi + 1):
                     near = 0.0

@@ -9,8 +9,8 @@ process on the same inputs and the ratio is printed.
 from __future__ import annotations
 
 import importlib
-import platform
 import os
+import platform
 
 SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "loop", "replay", "study")
 

@@ -59,7 +59,9 @@ def crossing_scenes(promp, robot, n_scenes: int, seed: int = 0, shoulders: bool 
             across = -across  # from the person's side toward the robot
         point = ee[k] + np.array([0.0, 0.0, -rng.uniform(0.05, 0.10)])
         meet = promp.duration * z[k] + rng.uniform(-0.3, 0.3)
-        path = (lambda t, p=point, d=across, tm=meet: p + d * _reach(t - tm))
+        def path(t, p=point, d=across, tm=meet):
+            return p + d * _reach(t - tm)
+
         shoulder = point - (0.45 + 0.30) * across + np.array([0.0, 0.0, 0.20])
         scenes.append((path, shoulder) if shoulders else path)
     return scenes

@@ -49,7 +49,8 @@ def _people(sec: Section, quick: bool) -> None:
         coverage = [r["coverage"] for r in rows]
         sec.add(f"person '{kind}' ({len(seeds)} seeds): goal error, intention by 40 % of the reach, "
                 "0.5 s coverage (worst seed), energy score",
-                f"{100 * np.mean([r['goal_error'] for r in rows]):.1f} cm, {100 * np.nanmean([r['intention'] for r in rows]):.0f} %, "
+                f"{100 * np.mean([r['goal_error'] for r in rows]):.1f} cm, "
+                f"{100 * np.nanmean([r['intention'] for r in rows]):.0f} %, "
                 f"{100 * np.mean(coverage):.1f} % ({100 * min(coverage):.1f} %), "
                 f"{100 * np.mean([r['energy'] for r in rows]):.1f} cm", "coverage >= 90 % every seed",
                 min(coverage) >= 0.9)

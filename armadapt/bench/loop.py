@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from ..adapter import Adapter
-from ..output import JerkLimitedOutput
 from ..human.predictor import HumanPredictor
+from ..output import JerkLimitedOutput
 from ..robot import Robot
 from ..scene import Scene
 from ..sim.human import SimulatedHuman

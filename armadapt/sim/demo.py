@@ -42,7 +42,8 @@ def _one(args) -> tuple[str, int, dict, np.ndarray, str]:
     return mode, seed, run.metrics, run["separation"].astype(np.float32), str(path)
 
 
-def simulate_modes(scene_path, out_dir, seeds: int = DEMO_SEEDS, modes=MODES, workers: int | None = None, progress=None) -> dict:
+def simulate_modes(scene_path, out_dir, seeds: int = DEMO_SEEDS, modes=MODES, workers: int | None = None,
+                   progress=None) -> dict:
     """Simulate ``modes`` x ``seeds`` in parallel; returns {mode: [(seed, metrics, separation, run path)]}."""
     out_dir = Path(out_dir)
     (out_dir / "runs").mkdir(parents=True, exist_ok=True)

@@ -321,8 +321,8 @@ class SimulatedHuman:
         marks = []
         for point in (elbow, shoulder):
             lost = self._arm_rng.random() < p.dropout
-            marks.append(np.full(3, np.nan) if lost else point + self._arm_rng.normal(0.0, p.marker_noise / np.sqrt(3.0),
-                                                                                     3))
+            noise = p.marker_noise / np.sqrt(3.0)
+            marks.append(np.full(3, np.nan) if lost else point + self._arm_rng.normal(0.0, noise, 3))
         return wrist, marks[0], marks[1]
 
     def reaches(self, t_end: float | None = None) -> list[Segment]:

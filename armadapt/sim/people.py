@@ -81,7 +81,9 @@ def score(kind: str, seed: int = 0, learn_cycles: int = 10, duration: float = 60
 
     _feed(pred, human, duration, each)
     true = np.array(list(GOALS.values()))
-    goal_error = float(np.linalg.norm(learned[:, None] - true[None], axis=2).min(axis=0).max()) if len(learned) else np.inf
+    goal_error = np.inf
+    if len(learned):
+        goal_error = float(np.linalg.norm(learned[:, None] - true[None], axis=2).min(axis=0).max())
     covered = [np.min(np.linalg.norm(p.hand[-1] - y, axis=1)) <= p.radius for p, y in forecasts]
     energy = [_energy(p.hand[-1], y) for p, y in forecasts]
     return {"person": kind, "goals": int(len(learned)), "goal_error": goal_error,

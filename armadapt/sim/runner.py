@@ -12,14 +12,14 @@ into a :class:`~armadapt.sim.run.Run` with its metrics.
 
 from __future__ import annotations
 
-import logging
 import functools
+import logging
 
 import numpy as np
 
 from .. import __version__
-from ..adapter import Adapter
 from ..adapt.ssm import SpeedSeparationMonitor
+from ..adapter import Adapter
 from ..errors import InputError
 from ..human.arm import ArmModel
 from ..human.predictor import HumanPredictor

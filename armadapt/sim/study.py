@@ -18,10 +18,10 @@ last line of a killed study is ignored).
 
 from __future__ import annotations
 
-import logging
 import csv
 import itertools
 import json
+import logging
 import math
 import os
 from dataclasses import dataclass

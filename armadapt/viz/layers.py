@@ -276,7 +276,8 @@ class SceneObjects:
             rec = o.record() if hasattr(o, "record") else o
             kind, size = rec["kind"], rec["size"]
             pose = np.eye(4)
-            pose[:3, :3], pose[:3, 3] = np.asarray(rec["rotation"], dtype=float), np.asarray(rec["position"], dtype=float)
+            pose[:3, :3] = np.asarray(rec["rotation"], dtype=float)
+            pose[:3, 3] = np.asarray(rec["position"], dtype=float)
             person = str(rec.get("name", "")).startswith("person")
             material = _material(HAND_COLOR if person else OBSTACLE_COLOR, 0.5 if person else 0.7)
             node = vis[f"{self.OBSTACLES}/{k}"]

@@ -26,8 +26,21 @@ import numpy as np
 import zmq
 
 from ..errors import ArmadaptError
-from .layers import N_BINS, PARTICLE_COLOR, PLAN_COLOR, TRAIL, TRAIL_SPACING, Look, SceneObjects, clearance_bin
-from .layers import limb_poses, line_object, points_object, set_camera, translation
+from .layers import (
+    N_BINS,
+    PARTICLE_COLOR,
+    PLAN_COLOR,
+    TRAIL,
+    TRAIL_SPACING,
+    Look,
+    SceneObjects,
+    clearance_bin,
+    limb_poses,
+    line_object,
+    points_object,
+    set_camera,
+    translation,
+)
 
 LIMB_RADII = (0.045, 0.06)  # m, forearm and upper arm as drawn live
 
