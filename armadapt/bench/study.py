@@ -12,7 +12,7 @@ TARGET_SPEEDUP = 1.7  # two workers on two cores
 
 def run(quick: bool = False) -> Section:
     sec = Section("Study (armadapt study, local processes)")
-    seeds = 2 if quick else 4
+    seeds = 2 if quick else 8  # enough runs that starting a worker process (imports, kernels) is paid once each
     jobs = grid("pick_place", seeds, ("temporal",), {"simulation.shared_cycles": [1 if quick else 2]})
     rates = {}
     for workers in (1, 2):
