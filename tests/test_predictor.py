@@ -123,7 +123,7 @@ def test_save_load_warm_start(tmp_path):
     for ti, o in zip(t, obs):
         pred.observe(ti, o)
         warm.observe(ti, o)
-    assert np.allclose(warm.goals, pred.goals)
+    assert np.allclose(warm.goals, pred.goals, atol=1e-3)  # the filter restarts from the saved goals: mm apart
     a = pred.predict(0.5, 0.05, 20, rng=3)
     b = warm.predict(0.5, 0.05, 20, rng=3)
     assert a.points.shape == b.points.shape

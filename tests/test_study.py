@@ -63,6 +63,7 @@ def test_the_grid_runs_once_resumes_and_reports(tmp_path):
     assert all(float(r["contacts"]) >= 0 and "time_in_margin" in r for r in rows)
     for name in ("table.txt", "metrics.json", "study.png"):
         assert (out / name).stat().st_size > 0
+    _stored_p_values_are_kruskal_s(out)
     again = run_study("pick_place", out, 2, ("none", "temporal"), params, workers=2, log=lambda *_: None)
     assert again["ran"] == 0 and len(again["rows"]) == 8  # finished runs are not run again
     # a study killed while writing: one row lost, the last line torn
@@ -70,6 +71,28 @@ def test_the_grid_runs_once_resumes_and_reports(tmp_path):
     (out / "results.csv").write_text("\n".join(lines[:-2]) + "\n" + lines[-1][: len(lines[-1]) // 3])
     resumed = run_study("pick_place", out, 2, ("none", "temporal"), params, workers=2, log=lambda *_: None)
     assert resumed["ran"] == 2 and len(_rows(out / "results.csv")) == 8
+
+
+def _stored_p_values_are_kruskal_s(out):
+    """The p-values in metrics.json are scipy.stats.kruskal's over the per-seed values
+    in results.csv."""
+    import json
+
+    from scipy import stats
+
+    statistics = json.loads((out / "metrics.json").read_text())["statistics"]
+    rows = read_results(out / "results.csv")
+    checked = 0
+    for combo, per_metric in statistics.items():
+        for metric, result in per_metric.items():
+            groups = [[r[metric] for r in rows if r["params"] == combo and r["mode"] == m]
+                      for m in ("none", "temporal")]
+            if result["kruskal"]["p"] is None:
+                assert len(set(groups[0] + groups[1])) == 1
+                continue
+            assert result["kruskal"]["p"] == pytest.approx(stats.kruskal(*groups).pvalue)
+            checked += 1
+    assert checked >= 4
 
 
 def test_a_dask_cluster_gives_the_same_rows_as_local_processes(tmp_path):

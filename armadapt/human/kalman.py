@@ -6,9 +6,11 @@ fine) the model is white-noise acceleration with spectral density ``q``::
     F = [[I, dt I], [0, I]],    Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]]
 
 and the marker measures ``p`` with noise ``R = r^2 I`` (``r`` = ``measurement_noise``, the
-std per axis). The defaults suit a wrist marker with 5 mm RMS 3-D error at ~110 Hz
-and seated reaching (peak accelerations of a few m/s^2): ``q`` trades the lag during
-a reach against the velocity noise at rest. A lost marker (NaN) predicts
+std per axis). The defaults suit a skin-mounted wrist marker (a few millimetres of
+soft-tissue motion on top of the cameras' sub-millimetre error: ``r`` = 3 mm) and
+seated reaching (peak accelerations of a few m/s^2): ``q`` trades the lag during a
+reach against the velocity noise at rest. A larger ``r`` lags: at 5 mm the temporal
+mode's time inside the margin doubled in the simulated study. A lost marker (NaN) predicts
 without updating. A measurement whose squared Mahalanobis distance
 ``y^T S^-1 y`` (``y`` the innovation, ``S`` its covariance) exceeds ``gate^2`` is an
 outlier and is skipped; after ``max_rejects`` in a row, or once the marker was lost

@@ -368,9 +368,12 @@ class HumanPredictor:
 
 
 class _ReachTiming:
-    """``T = a + b * distance`` by recursive least squares with a weak prior."""
+    """``T = a + b * distance`` by recursive least squares with a weak prior (worth two
+    reaches: 0.8 s + 0.8 s/m, about the 0.7-1.1 s seated reaches of 0.3-0.4 m take; it
+    is replaced by what the person does within a few reaches, never set from the
+    simulator, whose people use 0.45-0.55 s + 1.0-1.35 s/m)."""
 
-    def __init__(self, a: float = 0.6, b: float = 1.0, strength: float = 2.0):
+    def __init__(self, a: float = 0.8, b: float = 0.8, strength: float = 2.0):
         self.info = np.eye(2) * strength  # information matrix of (a, b)
         self.vec = self.info @ np.array([a, b])
         self.n = 0

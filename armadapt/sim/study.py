@@ -31,7 +31,7 @@ from .._io import read_toml
 from ..errors import ArmadaptError, InputError, SceneError
 from .runner import MODES
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 WALL_METRICS = ("replan_median", "replan_p99", "replan_overruns")  # the machine's, not the run's
 KEY_COLUMNS = ("scene", "mode", "seed", "params")
@@ -239,7 +239,7 @@ def run_study(scene, output, seeds: int, modes=MODES, params: dict | None = None
         task = bar.add_task("simulating", total=len(todo))
 
         def finished(row: dict) -> None:
-            log.info("finished %s seed %d %s", row["mode"], row["seed"], row["params"])
+            logger.info("finished %s seed %d %s", row["mode"], row["seed"], row["params"])
             table.append(row)
             done.append(row)
             bar.advance(task)
