@@ -87,6 +87,39 @@ def check_writable_target(path: str | os.PathLike, what: str = "output") -> Path
     return path
 
 
+def refuse_overwriting(inputs, outputs) -> None:
+    """Fail before any work if an output path is also an input path, or two outputs are
+    the same file: ``inputs`` and ``outputs`` map what a path is (e.g. "demo",
+    "--plot") to the path; None entries are skipped."""
+    seen: dict[Path, str] = {}
+    for what, path in list(inputs.items()):
+        for p in (path if isinstance(path, list | tuple) else [path]):
+            if p is not None:
+                seen[Path(p).resolve()] = f"the input {what} {p}"
+    for what, path in outputs.items():
+        if path is None:
+            continue
+        key = Path(path).resolve()
+        if key in seen:
+            raise ArmadaptError(f"{what} {path} is {seen[key]}: refusing to overwrite it")
+        seen[key] = f"the output {what} {path}"
+
+
+STALE_TEMP_AGE = 60.0  # s: a temporary file of a write this old was left by a killed writer
+
+
+def _remove_stale_temps(final: Path) -> None:
+    """Temporary files of earlier writes to ``final`` that were killed before they
+    could clean up (older than ``STALE_TEMP_AGE``)."""
+    import time
+
+    now = time.time()
+    for old in final.parent.glob(f".{final.name}.*.tmp"):
+        with contextlib.suppress(OSError):
+            if now - old.stat().st_mtime > STALE_TEMP_AGE:
+                old.unlink()
+
+
 def _file_mode() -> int:
     umask = os.umask(0o022)
     os.umask(umask)
@@ -101,9 +134,11 @@ def atomic_path(path: str | os.PathLike, what: str = "output") -> Iterator[Path]
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
 
     A failure (exception) removes the temporary file, so no half-written output is
-    ever left behind under the final name.
+    ever left behind under the final name, and the previous file stays as it was;
+    temporary files that killed writers left beside it are removed first.
     """
     final = check_writable_target(path, what)
+    _remove_stale_temps(final)
     fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
     os.close(fd)
     tmp_path = Path(tmp)

@@ -9,8 +9,10 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from pathlib import Path
 
 from . import __version__
+from ._io import refuse_overwriting
 from .errors import ArmadaptError
 
 
@@ -134,6 +136,7 @@ def _cmd_teach(args) -> int:
     from .robot import Robot
     from .teach import format_report, teach
 
+    refuse_overwriting({"demo": list(args.demos)}, {"ProMP file": args.output, "--plot": args.plot})
     robot = Robot.load(args.robot)
     result = teach(args.demos, robot, args.output, n_basis=args.n_basis, ridge=args.ridge, plot=args.plot,
                    topic=args.topic)
@@ -173,6 +176,7 @@ def _cmd_simulate(args) -> int:
     from ._io import check_writable_target
     from .sim.runner import simulate
 
+    refuse_overwriting({"scene": args.scene if Path(args.scene).exists() else None}, {"run file": args.output})
     check_writable_target(args.output, "run file")
     run = simulate(args.scene, args.mode, args.seed, shared_cycles=args.cycles)
     run.save(args.output)
@@ -195,6 +199,7 @@ def _cmd_play(args) -> int:
         play(args.run, speed=args.speed, collision=args.collision, open_browser=args.open,
              wait_for_browser=not args.no_wait, linger=not args.no_wait)
         return 0
+    refuse_overwriting({"run file": args.run}, {"--html": args.html, "--screenshot": args.screenshot})
     check_writable_target(args.html, "HTML replay")
     if args.screenshot:
         check_writable_target(args.screenshot, "screenshot")

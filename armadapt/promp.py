@@ -419,10 +419,13 @@ class ProMP:
             "source": self.source,
         }
 
+    def dumps(self) -> str:
+        """The ProMP file's JSON text; floats round-trip exactly."""
+        return json.dumps(self.to_dict(), indent=1, allow_nan=False)
+
     def save(self, path) -> Path:
         """Write the ProMP file atomically (temp file + rename); floats round-trip exactly."""
-        text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
-        return write_text_atomic(path, text, "ProMP file")
+        return write_text_atomic(path, self.dumps(), "ProMP file")
 
     @classmethod
     def load(cls, path) -> ProMP:

@@ -17,11 +17,40 @@ from .promp import FitReport, ProMP
 log = logging.getLogger(__name__)
 
 
+MIXED_RATIO = 5.0  # two groups this many times farther apart than their own spread are two motions
+MIXED_FLOOR = 0.05  # rad: a spread below this counts as this much
+
+
 @dataclass(frozen=True)
 class TeachResult:
     promp: ProMP
     report: FitReport
     demos: list[Demo]
+    warnings: tuple[str, ...] = ()
+
+
+def mixed_motions(demos: Sequence[Demo]) -> str | None:
+    """A warning when the demonstrations look like two different motions, else None.
+
+    Each demo is its (start, end) joint poses. Seeded by the first demo and the one
+    farthest from it, every demo joins the nearer seed; when the two seeds are more than
+    ``MIXED_RATIO`` times farther apart than the larger distance of a demo to its own
+    seed (at least ``MIXED_FLOOR`` rad), the groups are different motions (e.g. F->E and
+    E->F fitted into one ProMP)."""
+    if len(demos) < 2:
+        return None
+    ends = np.array([np.concatenate([d.q[0], d.q[-1]]) for d in demos])
+    far = int(np.argmax(np.linalg.norm(ends - ends[0], axis=1)))
+    to_a, to_b = np.linalg.norm(ends - ends[0], axis=1), np.linalg.norm(ends - ends[far], axis=1)
+    group = to_b < to_a
+    spread = max(float(np.max(np.minimum(to_a, to_b))), MIXED_FLOOR)
+    apart = float(to_a[far])
+    if not group.any() or group.all() or apart <= MIXED_RATIO * spread:
+        return None
+    names = [d.source for d, g in zip(demos, group, strict=True) if g]
+    return (f"the demonstrations look like two different motions: {len(names)} of {len(demos)} start or end "
+            f"{apart:.2f} rad away from the others (spread within each {spread:.2f} rad), e.g. "
+            f"{', '.join(names[:3])}; teach each motion into its own ProMP")
 
 
 def teach(
@@ -35,27 +64,28 @@ def teach(
 ) -> TeachResult:
     """Fit a ProMP to demonstration files and write it (and optionally a PNG plot).
 
-    Every check runs before anything is written; both files are written atomically,
-    so a failure leaves neither behind.
+    Every check runs before anything is written; both files are written to temporary
+    files first and renamed only when both are complete, so a failure leaves the
+    previous files (if any) as they were and no new half.
     """
     check_writable_target(output, "ProMP file")
     if plot is not None:
         check_writable_target(plot, "plot")
     demos = load_demos(paths, robot=robot, topic=topic)
+    warnings = tuple(w for w in (mixed_motions(demos),) if w is not None)
+    for w in warnings:
+        log.warning(w)
     promp = ProMP.fit(demos, n_basis=n_basis, ridge=ridge)
     report = promp.fit_report(demos)
     log.info("fitted %d demonstrations of %d joints with %d basis functions", len(demos), promp.n_joints,
              promp.n_basis)
     png = render_fit_plot(promp, demos) if plot is not None else None
-    promp.save(output)
-    if png is not None:
-        try:
-            with atomic_path(plot, "plot") as tmp:
-                tmp.write_bytes(png)
-        except BaseException:
-            Path(output).unlink(missing_ok=True)
-            raise
-    return TeachResult(promp, report, demos)
+    with atomic_path(output, "ProMP file") as tmp_promp:
+        tmp_promp.write_text(promp.dumps(), encoding="utf-8")
+        if png is not None:
+            with atomic_path(plot, "plot") as tmp_plot:
+                tmp_plot.write_bytes(png)
+    return TeachResult(promp, report, demos, warnings)
 
 
 def format_report(result: TeachResult, output) -> str:
@@ -71,6 +101,7 @@ def format_report(result: TeachResult, output) -> str:
     ]
     for name, rmse, inside in zip(result.promp.joint_names, r.rmse, r.inside_2sigma, strict=True):
         lines.append(f"  {name:<22} {rmse:>11.5f} {100 * inside:>14.1f}%")
+    lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)
 
 

@@ -97,3 +97,68 @@ def test_any_bytes_load_or_fail_with_an_armadapt_error(tmp_path, kind, data):
         LOADERS[kind](path)
     except ArmadaptError as exc:
         assert str(path) in str(exc) or path.name in str(exc)
+
+
+# ------------------------------------------------------------ outputs
+DEMOS = Path(__file__).parents[1] / "scenes" / "pick_place" / "demos"
+
+
+def test_an_output_that_is_an_input_is_refused_before_anything_is_written(tmp_path, capsys):
+    demo = tmp_path / "a.csv"
+    demo.write_bytes((DEMOS / "F_to_E_00.csv").read_bytes())
+    before = demo.read_bytes()
+    assert main(["teach", str(demo), str(DEMOS / "F_to_E_01.csv"), "--robot", "panda", "-o", str(demo)]) == 2
+    assert "is the input demo" in capsys.readouterr().err and demo.read_bytes() == before
+    out = tmp_path / "m.json"
+    assert main(["teach", str(demo), "--robot", "panda", "-o", str(out), "--plot", str(out)]) == 2
+    assert "--plot" in capsys.readouterr().err and not out.exists()
+    scene = tmp_path / "s.toml"
+    scene.write_text("x = 1")
+    assert main(["simulate", str(scene), "-o", str(scene)]) == 2 and scene.read_text() == "x = 1"
+    run = tmp_path / "run.npz"
+    run.write_bytes(b"not a run")
+    assert main(["play", str(run), "--html", str(run)]) == 2 and run.read_bytes() == b"not a run"
+
+
+def test_a_failed_plot_keeps_the_previous_promp_file(tmp_path, monkeypatch):
+    from armadapt import teach as teach_module
+
+    out, plot = tmp_path / "m.json", tmp_path / "m.png"
+    demos = sorted(DEMOS.glob("F_to_E_0*.csv"))[:3]
+    assert main(["teach", *map(str, demos), "--robot", "panda", "-o", str(out)]) == 0
+    good = out.read_bytes()
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(teach_module, "render_fit_plot", lambda *a: b"png")
+    monkeypatch.setattr(Path, "write_bytes", broken)
+    with pytest.raises(OSError, match="disk full"):
+        teach_module.teach(demos, aa.Robot.load("panda"), out, ridge=1e-3, plot=plot)
+    assert out.read_bytes() == good and not plot.exists()
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary file left either
+
+
+def test_stale_temporary_files_of_killed_writers_are_cleaned_by_the_next_write(tmp_path):
+    import os
+    import time
+
+    from armadapt._io import STALE_TEMP_AGE, write_text_atomic
+
+    target = tmp_path / "m.json"
+    stale, fresh = tmp_path / ".m.json.abc123.tmp", tmp_path / ".m.json.def456.tmp"
+    for p in (stale, fresh):
+        p.write_text("half")
+    old = time.time() - 2 * STALE_TEMP_AGE
+    os.utime(stale, (old, old))
+    write_text_atomic(target, "{}")
+    assert not stale.exists() and fresh.exists()  # a writer still at work keeps its file
+
+
+def test_teach_warns_when_the_demonstrations_are_two_motions(tmp_path, capsys):
+    both = sorted(DEMOS.glob("F_to_E_0*.csv"))[:3] + sorted(DEMOS.glob("E_to_F_0*.csv"))[:3]
+    assert main(["teach", *map(str, both), "--robot", "panda", "-o", str(tmp_path / "m.json")]) == 0
+    assert "look like two different motions: 3 of 6" in capsys.readouterr().out
+    one = sorted(DEMOS.glob("F_to_E_*.csv"))
+    assert main(["teach", *map(str, one), "--robot", "panda", "-o", str(tmp_path / "n.json")]) == 0
+    assert "different motions" not in capsys.readouterr().out
