@@ -446,10 +446,6 @@ class Robot:
         q = np.atleast_2d(self.check_q(q))
         return self._engine.evaluate(q, centers, radii, jacobian, activation)
 
-    def min_distance(self, q, centers, radii) -> np.ndarray:
-        """Smallest body-sphere distance at each configuration of ``q`` (K, nq) -> (K,)."""
-        return self.clearance_batch(q, centers, radii).per_configuration()
-
     def _self_pairs(self, disabled) -> tuple[tuple[int, int], ...]:
         names = self.capsule_clearance.body_names
         joints = self.capsule_clearance.body_joint
@@ -484,7 +480,7 @@ class Robot:
         start = self.capsule_clearance.body_start
         req, res = coal.DistanceRequest(), coal.DistanceResult()
         req.enable_signed_distance = True
-        shapes = [_capsule_shape(a[p], b[p], cap.radius) for p, cap in enumerate(self.capsule_clearance.capsules)]
+        shapes = [capsule_shape(a[p], b[p], cap.radius) for p, cap in enumerate(self.capsule_clearance.capsules)]
         out = np.full(len(pairs), np.inf)
         for k, (i, j) in enumerate(pairs):
             for p in range(start[i], start[i + 1]):
@@ -550,7 +546,7 @@ def _rebuild(recipe: dict, collision: str) -> Robot:
                            recipe.pop("joints"), recipe.pop("lock"), collision, **recipe)
 
 
-def _capsule_shape(a, b, radius):
+def capsule_shape(a, b, radius):
     """A coal.Capsule and its world transform for the segment [a, b]."""
     axis = b - a
     length = float(np.linalg.norm(axis))

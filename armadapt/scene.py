@@ -105,6 +105,12 @@ class Scene:
         doc = read_toml(path, SceneError, "scene")
         return _parse(path, doc)
 
+    @classmethod
+    def from_dict(cls, doc: dict, path) -> Scene:
+        """A scene from its parsed TOML document ``doc``, as if read from ``path`` (whose
+        folder relative motion files are resolved against), validated like a file."""
+        return _parse(Path(path), doc)
+
     def load_motions(self) -> list[ProMP]:
         """The ProMPs of ``sequence``, in order."""
         out = []

@@ -4,7 +4,7 @@ import pytest
 
 import armadapt as aa
 from armadapt.errors import InputError
-from armadapt.robot import _capsule_shape
+from armadapt.robot import capsule_shape
 
 ROBOTS = ["panda", "ur5", "xarm7"]
 
@@ -32,7 +32,7 @@ def test_capsule_kernel_matches_coal(robots, name):
             for s in range(len(radii)):
                 best = np.inf
                 for p in range(cc.body_start[body], cc.body_start[body + 1]):
-                    shape, tf = _capsule_shape(a[p], b[p], cc.capsules[p].radius)
+                    shape, tf = capsule_shape(a[p], b[p], cc.capsules[p].radius)
                     res.clear()
                     sphere_tf = coal.Transform3s(np.eye(3), centres[s])
                     best = min(best, coal.distance(shape, tf, coal.Sphere(radii[s]), sphere_tf, req, res))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import coal
 import numpy as np
 
-from ..robot import Robot, _capsule_shape
+from ..robot import Robot, capsule_shape
 from .harness import Section, fmt_time, measure
 
 
@@ -61,7 +61,7 @@ def _coal_pair_by_pair(robot: Robot, q, centres, radius, quick: bool) -> float:
     poses = []
     for qk in q:
         a, b = robot.capsule_clearance.world_segments(qk)
-        poses.append([_capsule_shape(a[p], b[p], c.radius) for p, c in enumerate(robot.capsules)])
+        poses.append([capsule_shape(a[p], b[p], c.radius) for p, c in enumerate(robot.capsules)])
     tfs = [[coal.Transform3s(np.eye(3), c) for c in cs] for cs in centres]
 
     def loop():

@@ -102,10 +102,6 @@ class HumanPredictor:
         self.__dict__.update(other.__dict__)
 
     @property
-    def goal_ids(self) -> list[int]:
-        return list(self._ids)
-
-    @property
     def moving(self) -> bool:
         return not self.goal_tracker.resting or self.filter.speed > self.params.moving_speed
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import __version__
 from ..adapt.ssm import SpeedSeparationMonitor
-from ..adapter import Adapter
+from ..adapter import MODES, Adapter
 from ..errors import InputError
 from ..human.arm import ArmModel
 from ..human.predictor import HumanPredictor
@@ -33,7 +33,6 @@ from .run import FORMAT_NAME, FORMAT_VERSION, Run
 
 log = logging.getLogger(__name__)
 
-MODES = ("none", "spatial", "temporal", "hybrid")
 PREDICTION_STEPS = slice(None, None, 2)  # every 2nd forecast step is recorded
 PREDICTION_PARTICLES = 25  # and the first 25 particles
 ARM_PARTICLES = 10  # of a whole-arm forecast: the first 10 particles' every sphere

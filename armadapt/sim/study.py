@@ -82,7 +82,7 @@ def _value(text: str):
 def scene_with(scene_path, params) -> object:
     """The scene at ``scene_path`` with each ``(section.field, value)`` of ``params`` set,
     validated as a scene file."""
-    from ..scene import Scene, _parse
+    from ..scene import Scene
 
     path = Scene.load(scene_path).path  # a shipped name resolves to its file
     doc = read_toml(path, SceneError, "scene")
@@ -92,7 +92,7 @@ def scene_with(scene_path, params) -> object:
         if not isinstance(table, dict):
             raise SceneError(f"{path}: --param {key}: [{section}] is not a table")
         table[field] = value
-    return _parse(path, doc)
+    return Scene.from_dict(doc, path)
 
 
 def grid(scene, seeds: int, modes, params: dict) -> list[Job]:

@@ -120,9 +120,6 @@ class Viewer:
         finally:
             self.vis.window.zmq_socket.setsockopt(zmq.RCVTIMEO, int(SERVER_TIMEOUT * 1000))
 
-    def set_goals(self, goals) -> None:
-        self._call(self.objects.draw_goals, self.vis, goals)
-
     def set_obstacles(self, obstacles) -> None:
         """Draw the cell's static shapes and the person's seated body
         (:class:`~armadapt.Obstacle` objects, e.g. ``scene.person_obstacles()``)."""
