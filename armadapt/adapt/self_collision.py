@@ -16,10 +16,13 @@ points by at most ``rho_bi |dq_i|`` (the lever arms of
 triangle inequality). ``Delta_ij`` bounds how far joint i gets from its waypoint value
 within window j: the largest change over the window's fine phases plus half a fine
 interval times ``Q1_i``, a bound on ``|q_i'|`` everywhere (the fine maximum padded by
-``h^2 / 8 M3_i``, :meth:`~armadapt.RBFBasis.derivative_bound`). No forward kinematics
-between waypoints is needed, and the bound is tight where the whole arm swings but
-the pair's relative pose barely changes (neighbouring wrist links). The row at a
-waypoint with witness points ``x_a``, ``x_b`` and unit normal ``n`` from a to b is
+``h^2 / 8 M3_i``, :meth:`~armadapt.RBFBasis.derivative_bound`). That bound needs no
+kinematics between waypoints and is tight where the whole arm swings but the pair's
+relative pose barely changes (neighbouring wrist links). Where it fails, the larger end
+point shifts of both bodies to the window's edges plus their chord errors are tried;
+where those fail too although the waypoint keeps ``required_p``, every fine phase of
+the window, as the link clearance does; the pair takes the tightest bound. The row of
+a sample with witness points ``x_a``, ``x_b`` and unit normal ``n`` from a to b is
 
     d + (dd/dq) Psi(z_j)^T dw >= required_p + delta,   dd/dq = -n^T J_a(x_a) + n^T J_b(x_b).
 
