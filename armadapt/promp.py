@@ -462,7 +462,8 @@ def _parse_promp(cls, doc, where: str) -> ProMP:
         fail("the top level must be a JSON object")
     if doc.get("format") != FORMAT_NAME:
         fail(f"format must be {FORMAT_NAME!r}, got {doc.get('format')!r}")
-    if doc.get("version") != FORMAT_VERSION:
+    version = doc.get("version")
+    if isinstance(version, bool) or version != FORMAT_VERSION:
         fail(f"unsupported version {doc.get('version')!r} (this armadapt reads version {FORMAT_VERSION})")
     for key in ("joint_names", "basis", "duration", "mu_w", "sigma_w", "noise"):
         if key not in doc:
@@ -475,6 +476,9 @@ def _parse_promp(cls, doc, where: str) -> ProMP:
     basis_doc = doc["basis"]
     if not isinstance(basis_doc, dict):
         fail("basis must be an object")
+    if basis_doc.get("type", "normalized_rbf") != "normalized_rbf":
+        fail(f"basis.type must be \"normalized_rbf\" (the only basis armadapt evaluates), "
+             f"got {basis_doc.get('type')!r}")
     centers = _float_array(basis_doc.get("centers"), "basis.centers", fail)
     width = _float_scalar(basis_doc.get("width"), "basis.width", fail)
     if centers.ndim != 1 or len(centers) < 2:

@@ -162,3 +162,18 @@ def test_teach_warns_when_the_demonstrations_are_two_motions(tmp_path, capsys):
     one = sorted(DEMOS.glob("F_to_E_*.csv"))
     assert main(["teach", *map(str, one), "--robot", "panda", "-o", str(tmp_path / "n.json")]) == 0
     assert "different motions" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d.update(version=True), "unsupported version True"),
+    (lambda d: d["basis"].update(type="fourier"), "basis.type must be \"normalized_rbf\""),
+])
+def test_a_promp_file_with_the_wrong_basis_or_version_type_is_refused(tmp_path, change, message):
+    import json
+
+    doc = Scene.load("pick_place").load_motions()[0].to_dict()
+    change(doc)
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ArmadaptError, match=message):
+        aa.ProMP.load(path)
