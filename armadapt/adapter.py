@@ -116,6 +116,22 @@ def _marker(value, name: str) -> np.ndarray:
     return arr
 
 
+RATE_HEADROOM = 0.9  # of the joint limits a motion's taught mean may use at its nominal rate
+
+
+def feasible_rate(robot, promp, samples: int = 400) -> float:
+    """The motion's nominal phase rate (1/s): ``1 / duration``, or lower where the taught
+    mean would need more than ``RATE_HEADROOM`` of a joint's velocity limit
+    (``|dq/dz| r``) or acceleration limit (``|d2q/dz2| r^2``) at that rate."""
+    z = np.linspace(0.0, 1.0, samples)
+    speed = np.abs(promp.mean_velocity(z)).max(axis=0)  # rad per unit phase
+    bend = np.abs(promp.mean_acceleration(z)).max(axis=0)
+    with np.errstate(divide="ignore"):
+        by_velocity = np.min(RATE_HEADROOM * robot.velocity_limit / speed)
+        by_acceleration = np.sqrt(np.min(RATE_HEADROOM * robot.acceleration_limit / bend))
+    return float(min(1.0 / promp.duration, by_velocity, by_acceleration))
+
+
 def _number(value, name: str, minimum: float = 0.0, strict: bool = False) -> float:
     try:
         value = float(value)
@@ -151,6 +167,11 @@ class Adapter:
         self.dwells = [_number(d, "dwell") for d in dwells]
         self.robot, self.predictor, self.mode = robot, predictor, mode
         self.motions, self.repeat = motions, bool(repeat)
+        self._rates = [feasible_rate(robot, p) for p in motions]  # nominal phase rates (1/s)
+        for k, (p, rate) in enumerate(zip(motions, self._rates, strict=True)):
+            if rate < 1.0 / p.duration:
+                log.warning("motion %d was taught in %.2f s, faster than %s's joint limits allow: it runs in %.2f s",
+                            k, p.duration, robot.name, 1.0 / rate)
         self.margin = _number(margin, "margin")
         self.replan_period = _number(replan_period, "replan_period", strict=True)
         self.horizon = _number(horizon, "horizon", strict=True)
@@ -370,7 +391,7 @@ class Adapter:
         self.dwell_until = t + self.dwells[self.motion]
 
     def _nominal(self) -> float:
-        return 1.0 / self.motions[self.motion].duration
+        return self._rates[self.motion]
 
     # ------------------------------------------------------------- replan
     def _take_over(self) -> None:

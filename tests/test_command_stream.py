@@ -216,3 +216,30 @@ def test_limit_ratios_are_the_closed_form_ones_of_a_sinusoid(panda):
     assert ratios["acceleration"] == pytest.approx(np.max(amplitude * w**2 / panda.acceleration_limit), rel=1e-2)
     assert ratios["jerk"] == pytest.approx(np.max(amplitude * w**3 / panda.jerk_limit), rel=1e-2)
     assert limit_ratios(panda, np.zeros((1, panda.nq)), dt) == {"velocity": 0.0, "acceleration": 0.0, "jerk": 0.0}
+
+
+def test_a_motion_taught_too_fast_for_the_arm_is_slowed_to_its_limits_and_says_so(panda, motions, caplog):
+    """A ProMP of 0.3 s (ten times the taught speed): the adapter runs it at the rate
+    the joint limits allow, warns, and its 1 kHz stream keeps every limit (it used to
+    come out at 2.9x the jerk limit, the output filter failing on targets it could not
+    reach)."""
+    import logging
+
+    from armadapt.adapter import feasible_rate
+    from armadapt.output import limit_ratios
+
+    m = motions[0]
+    fast = aa.ProMP(m.joint_names, m.basis, m.mu_w, m.sigma_w, m.noise, 0.3, m.demo_weights, dict(m.source))
+    assert feasible_rate(panda, m) == pytest.approx(1.0 / m.duration)  # the shipped motions are unchanged
+    rate = feasible_rate(panda, fast)
+    assert rate < 0.2 / 0.3
+    with caplog.at_level(logging.WARNING, logger="armadapt"):
+        adapter = aa.Adapter(panda, [fast], aa.HumanPredictor(), "none", repeat=False)
+    assert any("faster than panda's joint limits allow" in r.getMessage() for r in caplog.records)
+    dt, qs = 0.001, []
+    for k in range(int(3.0 / rate / dt)):
+        qs.append(adapter.step((k + 1) * dt, None).q)
+        if adapter.completed:
+            break
+    assert adapter.completed == 1 and len(qs) * dt == pytest.approx(1.0 / rate, rel=0.1)
+    assert max(limit_ratios(panda, np.array(qs), dt).values()) <= 1.0 + 1e-9
