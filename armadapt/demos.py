@@ -220,8 +220,10 @@ def _read_npz(path: Path):
             if missing:
                 raise DemoError(f"{path}: missing array {missing[0]!r} (an NPZ demo holds t, q and joint_names)")
             t, q, names = archive["t"], archive["q"], archive["joint_names"]
-    except (zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise DemoError(f"{path}: not a readable NPZ file ({exc})") from None
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, TypeError) as exc:
+        raise DemoError(f"{path}: not a readable NPZ file ({type(exc).__name__}: {exc})") from None
+    except MemoryError:
+        raise DemoError(f"{path}: not a readable NPZ file (an array claims more memory than there is)") from None
     if t.ndim != 1 or not np.issubdtype(t.dtype, np.number):
         raise DemoError(f"{path}: t must be a 1-D numeric array, got shape {t.shape} dtype {t.dtype}")
     if names.ndim != 1 or names.dtype.kind not in "US":

@@ -19,8 +19,13 @@ LOADERS = {
     "human": aa.HumanPredictor.load,
     "scene": Scene.load,
     "run": Run.load,
+    "robot": aa.Robot.load,
+    "demo_csv": lambda p: aa.load_demos([p]),
+    "demo_npz": lambda p: aa.load_demos([p]),
+    "demo_bag": lambda p: aa.load_demos([p]),
 }
-SUFFIX = {"promp": ".json", "human": ".json", "scene": ".toml", "run": ".npz"}
+SUFFIX = {"promp": ".json", "human": ".json", "scene": ".toml", "run": ".npz", "robot": ".toml", "demo_csv": ".csv",
+          "demo_npz": ".npz", "demo_bag": ".bag"}
 
 
 def _write(tmp_path: Path, kind: str, data: bytes) -> Path:
@@ -89,9 +94,12 @@ def test_a_negative_seed_is_a_usage_error(capsys):
     assert exit_.value.code == 2 and "must be at least 0" in capsys.readouterr().err
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
+          derandomize=True)
 @given(kind=st.sampled_from(sorted(LOADERS)), data=st.binary(max_size=400) | st.text(max_size=200).map(str.encode))
 def test_any_bytes_load_or_fail_with_an_armadapt_error(tmp_path, kind, data):
+    """2000 seeded cases over eight file formats: a file loads or fails with one
+    ArmadaptError naming it, never a traceback."""
     path = _write(tmp_path, kind, data)
     try:
         LOADERS[kind](path)
