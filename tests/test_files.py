@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import armadapt as aa
@@ -97,6 +97,8 @@ def test_a_negative_seed_is_a_usage_error(capsys):
 @settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
           derandomize=True)
 @given(kind=st.sampled_from(sorted(LOADERS)), data=st.binary(max_size=400) | st.text(max_size=200).map(str.encode))
+@example(kind="human", data=b"Infinity")  # found by this test: AttributeError
+@example(kind="demo_npz", data=b"")  # found by this test: EOFError
 def test_any_bytes_load_or_fail_with_an_armadapt_error(tmp_path, kind, data):
     """2000 seeded cases over eight file formats: a file loads or fails with one
     ArmadaptError naming it, never a traceback."""
