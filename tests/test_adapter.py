@@ -121,8 +121,10 @@ def test_threaded_mode_gives_the_same_commands_as_synchronous(panda, motions):
     options = {"time_budget": 10.0, "max_iterations": 6}  # iteration-bound: deterministic
     runs = []
     for threaded in (False, True):
+        # block for every hand-over however long a cold worker takes (its first solves load
+        # the compiled kernels): this test is about equality, not timing
         adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid", deformer_options=options,
-                             threaded=threaded, block_on_handover=True)
+                             threaded=threaded, block_on_handover=True, handover_timeout=120.0)
         runs.append(_run(adapter, hands))
         adapter.close()
     sync, thread = runs
