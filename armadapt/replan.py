@@ -83,6 +83,22 @@ class Replanner:
         self.rng = np.random.default_rng(seed)
         self._epoch = -1
 
+    def warm_up(self) -> None:
+        """One replan of the first motion against a person far away, then forget it: the
+        compiled kernels (link clearance, obstacles, self-collision, the scaler's check)
+        are loaded before the first real request instead of during it. Leaves no state:
+        the deformer's previous plan and the scaler's profile are reset."""
+        far = Prediction.static([1e3, 1e3, 1e3], 0.05, 0.0, 1.0)
+        if self.deformers is not None:
+            deformer = self.deformers[0]
+            promp = deformer.promp
+            deformer.solve(0.0, promp.mu_w, far, 1.0 / promp.duration)
+            deformer.previous = None
+        if self.scalers is not None:
+            scaler = self.scalers[0]
+            scaler.update(0.0, scaler.promp.mu_w, far)
+            scaler.reset()
+
     def run(self, req: ReplanRequest) -> ReplanResult:
         start = time.perf_counter()
         pred = forecast(req.forecast, req.horizon, req.forecast_dt, req.n_particles, self.rng)

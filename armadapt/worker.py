@@ -269,6 +269,7 @@ def _serve(conn, replanner_args: dict, predictor, boxes: tuple) -> None:  # prag
         requests, replies, forecasts = (Mailbox.attach(name) for name in boxes[:3])
         samples = SampleRing.attach(boxes[3]) if boxes[3] is not None else None
         replanner = Replanner(**replanner_args)
+        replanner.warm_up()  # the first request should not wait for the compiled kernels
     except Exception as exc:
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
