@@ -16,23 +16,9 @@ from ..errors import ArmadaptError
 from ..scene import Scene
 from .runner import MODES, simulate
 from .stats import compare_modes, stats_table
+from .tables import metrics_table
 
 DEMO_SEEDS = 3  # per mode: the quick main job (``--seeds`` for a larger study)
-
-TABLE = (
-    ("min_separation", "min sep person [m]", "{:.3f}"),
-    ("min_separation_hand", "min sep hand [m]", "{:.3f}"),
-    ("time_in_margin", "in margin [s]", "{:.2f}"),
-    ("contacts", "contacts", "{:.1f}"),
-    ("robot_motions", "motions", "{:.1f}"),
-    ("delivered", "delivered", "{:.1f}"),
-    ("robot_idle", "robot idle [s]", "{:.1f}"),
-    ("human_idle", "human idle [s]", "{:.1f}"),
-    ("path_per_assembly", "path/assembly [m]", "{:.2f}"),
-    ("deviation_ee_max", "max tool dev [m]", "{:.3f}"),
-    ("replan_p99", "replan p99 [ms]", "{:.1f}"),
-)
-
 
 def _one(args) -> tuple[str, int, dict, np.ndarray, str]:
     scene_path, mode, seed, out_dir = args
@@ -60,21 +46,7 @@ def simulate_modes(scene_path, out_dir, seeds: int = DEMO_SEEDS, modes=MODES, wo
 
 def summary_table(results: dict) -> str:
     """The metrics table: mean +- std over seeds per mode (plain text)."""
-    header = ["mode"] + [label for _, label, _ in TABLE]
-    rows = [header]
-    for mode, runs in results.items():
-        row = [mode]
-        for key, _, fmt in TABLE:
-            values = np.array([m[key] for _, m, _, _ in runs], dtype=float)
-            if key == "replan_p99":
-                values = values * 1e3
-            row.append(f"{fmt.format(values.mean())} +- {fmt.format(values.std())}")
-        rows.append(row)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
-             for r in rows]
-    lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
+    return metrics_table({mode: [m for _, m, _, _ in runs] for mode, runs in results.items()})
 
 
 def limits_table(results: dict, rate: float) -> str:

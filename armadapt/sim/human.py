@@ -285,15 +285,17 @@ class SimulatedHuman:
         pole /= max(float(np.linalg.norm(pole)), 1e-9)
         return shoulder, shoulder + along * axis + off * pole, wrist
 
-    def body(self, t: float) -> tuple[tuple[np.ndarray, np.ndarray, float], tuple[np.ndarray, float]] | None:
+    def body(self, t: float, shoulder=None) -> tuple[tuple[np.ndarray, np.ndarray, float],
+                                                     tuple[np.ndarray, float]] | None:
         """True torso (bottom, top, radius) and head (centre, radius) at time ``t`` (m), or
-        None without them: the torso's top and the head move with the leaning shoulder,
-        its bottom stays on the seat."""
+        None without them: the torso's top and the head move with the leaning shoulder
+        (``shoulder``: :meth:`arm`'s at ``t`` when the caller has it), its bottom stays on
+        the seat."""
         p = self.params
         if not self.has_arm or not p.body:
             return None
         seat = np.asarray(p.shoulder, dtype=float)
-        lean = self.arm(t)[0] - seat
+        lean = (self.arm(t)[0] if shoulder is None else np.asarray(shoulder, dtype=float)) - seat
         top = seat - np.array([0.0, p.side * p.half_shoulders, 0.0])  # the person faces -x: right is +y
         bottom = top - np.array([0.0, 0.0, p.torso_length])
         top = top + lean

@@ -135,7 +135,7 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
             to_hand = _separation(robot, mesh, cmd.q, true_hand[None], scene.human.hand_radius)
             arm = human.arm(t) if human.has_arm else None
             to_arm = _arm_separation(robot, mesh, cmd.q, arm, human.params) if arm is not None else np.inf
-            to_arm = min(to_arm, _body_separation(robot, mesh, cmd.q, human.body(t)))
+            to_arm = min(to_arm, _body_separation(robot, mesh, cmd.q, human.body(t, None if arm is None else arm[0])))
             rec.tick(t, cmd, true_hand, obs, min(to_hand, to_arm), to_hand, arm)
             if adapter.last_prediction is not None and adapter.last_prediction is not recorded:
                 recorded = adapter.last_prediction

@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from .tables import text_table
+
 # the metrics the paper tests (Fig. 6) and the safety ones
 TESTED = ("human_idle", "robot_idle", "path_per_assembly", "robot_motions", "delivered", "time_in_margin",
           "min_separation")
@@ -73,12 +75,8 @@ def stats_table(statistics: dict, reference: str = "none") -> str:
         row = [key, _p(result["kruskal"]["p"])]
         row += [_p(result["conover"][a][b]) for a, b in pairs]
         rows.append(row)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
-             for r in rows]
-    lines.insert(1, "-" * len(lines[0]))
     return (f"statistics over seeds (Kruskal-Wallis; Conover post hoc, {P_ADJUST}-adjusted p; "
-            "-: the same in every run)\n" + "\n".join(lines))
+            "-: the same in every run)\n" + text_table(rows))
 
 
 def _p(p) -> str:

@@ -255,6 +255,7 @@ def _report(out: Path, rows: list[dict], modes, log) -> None:
     from .._io import write_bytes_atomic, write_text_atomic
     from ..viz.plots import study_figure
     from .stats import compare_modes, stats_table
+    from .tables import metrics_table
 
     combos = sorted({r["params"] for r in rows})
     text, statistics, figure = [], {}, None
@@ -262,7 +263,7 @@ def _report(out: Path, rows: list[dict], modes, log) -> None:
         by_mode = {m: sorted((r for r in rows if r["params"] == combo and r["mode"] == m), key=lambda r: r["seed"])
                    for m in modes}
         statistics[combo] = compare_modes(by_mode)
-        text += [f"parameters {combo}:", rows_table(by_mode), stats_table(statistics[combo]), ""]
+        text += [f"parameters {combo}:", metrics_table(by_mode, runs_column=True), stats_table(statistics[combo]), ""]
         if figure is None:
             figure = study_figure(by_mode, None, None, statistics[combo])
     report = "\n".join(text)
@@ -273,31 +274,3 @@ def _report(out: Path, rows: list[dict], modes, log) -> None:
     if figure is not None:
         write_bytes_atomic(out / "study.png", figure, "figure")
     log(f"report written to {out}/: results.csv, table.txt, metrics.json, study.png")
-
-
-def rows_table(by_mode: dict) -> str:
-    """Mean +- std over seeds per mode of the demo's columns (plain text)."""
-    from .demo import TABLE
-
-    header = ["mode", "runs"] + [label for _, label, _ in TABLE]
-    lines = [header]
-    for mode, runs in by_mode.items():
-        row = [mode, str(len(runs))]
-        for key, _, fmt in TABLE:
-            values = [float(r[key]) * (1e3 if key == "replan_p99" else 1.0) for r in runs if key in r]
-            row.append(f"{fmt.format(float(_mean(values)))} +- {fmt.format(float(_std(values)))}" if values else "-")
-        lines.append(row)
-    widths = [max(len(r[i]) for r in lines) for i in range(len(header))]
-    out = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
-           for r in lines]
-    out.insert(1, "-" * len(out[0]))
-    return "\n".join(out)
-
-
-def _mean(values) -> float:
-    return sum(values) / len(values)
-
-
-def _std(values) -> float:
-    mean = _mean(values)
-    return math.sqrt(sum((v - mean) ** 2 for v in values) / len(values))
