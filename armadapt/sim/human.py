@@ -357,6 +357,11 @@ class SimulatedHuman:
         """Where the wrist marker truly is at time ``t`` (m): the wrist plus its offset."""
         return self.position(t) + np.asarray(self.params.marker_offset, dtype=float)
 
+    @property
+    def next_sample_time(self) -> float:
+        """When the marker's next sample comes (s): where the stream goes on from."""
+        return self._next_sample
+
     def stream(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
         """Sample times (n,) and observations (n, 3) for the next ``duration`` seconds."""
         times = self.sample_times(self._next_sample + duration)

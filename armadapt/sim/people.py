@@ -68,7 +68,7 @@ def score(kind: str, seed: int = 0, learn_cycles: int = 10, duration: float = 60
     while human.cycles_done < learn_cycles:
         _feed(pred, human, 1.0)
     learned = pred.goals.copy()
-    t_start = human._next_sample
+    t_start = human.next_sample_time
     record, forecasts, last = [], [], [-1.0]
 
     def each(t):
