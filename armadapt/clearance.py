@@ -424,7 +424,14 @@ def body_nearest(wa, wb, prim_r, start, stop, bc0, bc1, bc2, body_r, centers, ra
         if s < skip_to:
             continue
         px, py, pz = centers[s, 0], centers[s, 1], centers[s, 2]
-        lower = np.sqrt((px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2) - body_r - radii[s]
+        # skip when the bound ``|p - bc| - body_r - r_s`` exceeds the activation or reaches the
+        # k-th nearest so far; compared squared (no square root for the many skipped spheres)
+        reach = body_r + radii[s]
+        far = min(activation + reach, dist[n_keep - 1] + reach)
+        d2 = (px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2
+        if far < 0.0 or d2 > far * far:
+            continue
+        lower = np.sqrt(d2) - reach
         if lower > activation or lower >= dist[n_keep - 1]:
             continue
         # the nearest of the body's capsules: witness point c on its axis, normal n toward p

@@ -256,17 +256,26 @@ def dot3(x, y):  # pragma: no cover - compiled
 def segment_points(p1, q1, p2, q2):  # pragma: no cover - compiled
     """Parameters (s, t) in [0, 1] of the closest points ``p1 + s (q1 - p1)`` and
     ``p2 + t (q2 - p2)`` of two segments (Ericson, Real-Time Collision Detection, 5.1.9)."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, f = dot3(d1, d1), dot3(d2, d2), dot3(d2, r)
+    return segment_params(q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2], q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2],
+                          p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def segment_params(d1x, d1y, d1z, d2x, d2y, d2z, rx, ry, rz):  # pragma: no cover - compiled
+    """:func:`segment_points` from the segments' directions ``d1 = q1 - p1``, ``d2 = q2 - p2``
+    and ``r = p1 - p2``, in scalars (no arrays: it runs in the innermost loops)."""
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
     eps = 1e-18
     if a <= eps and e <= eps:
         return 0.0, 0.0
     if a <= eps:
         return 0.0, min(max(f / e, 0.0), 1.0)
-    c = dot3(d1, r)
+    c = d1x * rx + d1y * ry + d1z * rz
     if e <= eps:
         return min(max(-c / a, 0.0), 1.0), 0.0
-    b = dot3(d1, d2)
+    b = d1x * d2x + d1y * d2y + d1z * d2z
     denom = a * e - b * b
     s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
     t = (b * s + f) / e

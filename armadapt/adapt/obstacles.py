@@ -61,8 +61,7 @@ class ObstacleClearance:
 
     def evaluate(self, w, jacobian: bool = False) -> ObstacleState:
         path, caps, chain = self.path, self.path.robot.capsule_clearance, self.path.robot.chain
-        q_fine = np.ascontiguousarray(path.phi_fine @ path.promp.weight_matrix(w).T)
-        curvature = path.curvature(w)
+        _, q_fine, curvature = path.profile(w)
         half = 0.5 * (path.z[1] - path.z[0]) if len(path.z) > 1 else 0.0
         n_wp, n_body, n_obs = len(path.z), caps.n_bodies, len(self.obstacles)
         slack = np.full((n_wp, n_body, n_obs), np.inf)

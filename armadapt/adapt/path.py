@@ -112,6 +112,7 @@ class PathCheck:
         self.b3 = promp.basis.derivative_bound(3)  # (N,)
         self._grid(n_waypoints)
         self._spheres(prediction)
+        self._last_profile: tuple | None = None
 
     # ------------------------------------------------------------ set-up
     def _grid(self, n: int) -> None:
@@ -135,6 +136,7 @@ class PathCheck:
         t_window = np.array(self.arrival(self.window), dtype=float)
         t_window[-1, 1] += self.hold  # the arm rests at the end of the motion for ``hold`` s
         lo, hi = pred.step_windows(t_window[:, 0], t_window[:, 1])
+        self.empty = np.ascontiguousarray(hi <= lo)  # (J,): windows no forecast step reaches
         m, n_parts = pred.n_particles, pred.n_parts
         steps = max(int((hi - lo).max(initial=0)), 1)
         n_wp = len(self.z)
@@ -152,6 +154,19 @@ class PathCheck:
     def configurations(self, w) -> np.ndarray:
         """Joint positions at the waypoints, (J, nq)."""
         return self.phi @ self.promp.weight_matrix(w).T
+
+    def profile(self, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(weight matrix (nq, N), joint positions at the fine phases (F, nq), curvature
+        (B,))`` of plan ``w``; the last plan's are kept, since every piece of one evaluation
+        asks for the same plan's."""
+        w = np.asarray(w, dtype=float)
+        last = self._last_profile
+        if last is not None and np.array_equal(last[0], w):
+            return last[1]
+        wm = self.promp.weight_matrix(w)
+        out = (wm, np.ascontiguousarray(self.phi_fine @ wm.T), self.curvature(w))
+        self._last_profile = (w.copy(), out)
+        return out
 
     def curvature(self, w) -> np.ndarray:
         """(B,): ``M_b``, a bound on ``|d^2 x / dz^2|`` of any point of body b (m per unit
@@ -173,8 +188,7 @@ class PathCheck:
         body); a pair known to keep ``margin + cushion[b]`` is not searched again and
         reports that bound (no spheres, no rows)."""
         caps, chain = self.robot.capsule_clearance, self.robot.chain
-        q_fine = self.phi_fine @ self.promp.weight_matrix(w).T
-        curvature = self.curvature(w)
+        _, q_fine, curvature = self.profile(w)
         half = 0.5 * (self.z[1] - self.z[0]) if len(self.z) > 1 else 0.0
         n_wp, n_body = len(self.z), caps.n_bodies
         sample = np.empty((n_wp, n_body), dtype=np.int64)
@@ -188,11 +202,11 @@ class PathCheck:
         if known is None:
             known = np.full((n_wp, n_body), -np.inf)
             cushion = np.zeros(n_body)
-        _path_kernel(np.ascontiguousarray(q_fine), chain.parent, chain.rot, chain.trans, chain.axis, chain.kind,
+        _path_kernel(q_fine, chain.parent, chain.rot, chain.trans, chain.axis, chain.kind,
                      chain.q_index, caps.prim_a, caps.prim_b, caps.prim_r, caps.body_start, caps.body_joint,
                      caps.body_centre, caps.body_radius, 2 * SUBSAMPLES, SUBSAMPLES, half**2 / 8.0 * curvature,
                      self.h_fine**2 / 8.0 * curvature, self.centers, self.radii, g.centre, g.radius, g.size,
-                     self.margin, self.activation, jacobian, np.ascontiguousarray(known, dtype=float),
+                     self.margin, self.activation, jacobian, self.empty, np.ascontiguousarray(known, dtype=float),
                      np.ascontiguousarray(cushion, dtype=float), sample, dist, sphere, jac, infl, slack, refined)
         return PathClearance(slack, sample, dist, sphere, jac if jacobian else None, infl, refined)
 
@@ -227,7 +241,7 @@ def capsule_shift(a0, b0, a1, b1, start, stop):  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, body_start, body_joint,
                  body_centre, body_radius, stride, half, curve_coarse, curve_fine, centers, radii, g_centre,
-                 g_radius, g_size, margin, activation, want_jac, known, cushion, out_sample, out_dist, out_sphere,
+                 g_radius, g_size, margin, activation, want_jac, empty, known, cushion, out_sample, out_dist, out_sphere,
                  out_jac, out_infl, out_slack, out_refined):  # pragma: no cover - compiled
     """Per window j (waypoint = fine phase ``stride * j``, edges ``half`` fine phases
     away) and body b (module docstring):
@@ -239,7 +253,9 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
        shift to its neighbours plus the fine chord error (``curve_fine``); the worst is kept.
 
     A pair whose ``known`` lower bound keeps ``margin + cushion[b]`` is skipped and
-    reports that bound. Joint frames are computed for the fine phases that are used,
+    reports that bound; a window no forecast step reaches (``empty``) has no sphere, so
+    every body keeps the activation distance there whatever it does (no kinematics).
+    Joint frames are computed for the fine phases that are used,
     once. Jacobians (``-n^T J_p`` of the witness points) of the kept sample's spheres."""
     n_fine, nj = q_fine.shape[0], parent.shape[0]
     n_wp, n_body, n_prim = centers.shape[0], body_joint.shape[0], prim_r.shape[0]
@@ -261,6 +277,11 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
         lo, hi = max(c - half, 0), min(c + half, n_fine - 1)
         framed = False
         for b in range(n_body):
+            if empty[j]:
+                out_sample[j, b], out_slack[j, b], out_infl[j, b] = c, activation - margin, 0.0
+                for s in range(n_keep):
+                    out_dist[j, b, s], out_sphere[j, b, s] = np.inf, -1
+                continue
             if known[j, b] - margin >= cushion[b]:  # known to be clear: no search
                 out_sample[j, b], out_slack[j, b], out_infl[j, b] = c, known[j, b] - margin, 0.0
                 for s in range(n_keep):

@@ -44,7 +44,7 @@ import numpy as np
 
 from ..clearance import distance_jacobian, place_body
 from ..kinematics import fk_one
-from ..obstacle import dot3, segment_points
+from ..obstacle import segment_params
 from ..prediction import Prediction
 from .path import FAR, SUBSAMPLES, PathCheck, capsule_shift
 from .rows import Rows, trust_per_joint
@@ -153,9 +153,7 @@ class SelfClearance:
             if known is not None:
                 return known
         path, caps, chain = self.path, self.path.robot.capsule_clearance, self.path.robot.chain
-        wm = path.promp.weight_matrix(w)
-        q_fine = np.ascontiguousarray(path.phi_fine @ wm.T)  # (F, nq)
-        curvature = path.curvature(w)
+        wm, q_fine, curvature = path.profile(w)  # (nq, N), (F, nq), (B,)
         half = 0.5 * (path.z[1] - path.z[0]) if len(path.z) > 1 else 0.0
         n_wp, n_pair = len(path.z), len(self.pairs)
         rel_bound = self._excursion(wm, q_fine, n_wp) @ self.rel_lever.T  # (J, P) m
@@ -224,24 +222,29 @@ class SelfClearance:
 @numba.njit(cache=True, nogil=True)
 def _pair_distance(wa, wb, prim_r, a0, a1, b0, b1, normal, xa, xb):  # pragma: no cover - compiled
     """Signed distance of two placed bodies (capsules ``a0:a1`` and ``b0:b1``), with the
-    unit normal from the first to the second and the witness points on their surfaces."""
+    unit normal from the first to the second and the witness points on their surfaces
+    (scalar arithmetic only: no temporary arrays in this inner loop)."""
     best = np.inf
     for p in range(a0, a1):
+        d1x, d1y, d1z = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
         for r in range(b0, b1):
-            s, t = segment_points(wa[p], wb[p], wa[r], wb[r])
-            ca = wa[p] + s * (wb[p] - wa[p])
-            cb = wa[r] + t * (wb[r] - wa[r])
-            gap = cb - ca
-            length = np.sqrt(dot3(gap, gap))
+            d2x, d2y, d2z = wb[r, 0] - wa[r, 0], wb[r, 1] - wa[r, 1], wb[r, 2] - wa[r, 2]
+            s, t = segment_params(d1x, d1y, d1z, d2x, d2y, d2z, wa[p, 0] - wa[r, 0], wa[p, 1] - wa[r, 1],
+                                  wa[p, 2] - wa[r, 2])
+            cax, cay, caz = wa[p, 0] + s * d1x, wa[p, 1] + s * d1y, wa[p, 2] + s * d1z
+            gx, gy, gz = wa[r, 0] + t * d2x - cax, wa[r, 1] + t * d2y - cay, wa[r, 2] + t * d2z - caz
+            length = np.sqrt(gx * gx + gy * gy + gz * gz)
             d = length - prim_r[p] - prim_r[r]
             if d < best:
                 best = d
+                nx, ny, nz = 0.0, 0.0, 1.0
                 if length > 1e-12:
-                    normal[:] = gap / length
-                else:
-                    normal[0], normal[1], normal[2] = 0.0, 0.0, 1.0
-                xa[:] = ca + prim_r[p] * normal
-                xb[:] = cb - prim_r[r] * normal
+                    nx, ny, nz = gx / length, gy / length, gz / length
+                normal[0], normal[1], normal[2] = nx, ny, nz
+                xa[0], xa[1], xa[2] = cax + prim_r[p] * nx, cay + prim_r[p] * ny, caz + prim_r[p] * nz
+                xb[0] = cax + gx - prim_r[r] * nx
+                xb[1] = cay + gy - prim_r[r] * ny
+                xb[2] = caz + gz - prim_r[r] * nz
     return best
 
 
@@ -252,12 +255,12 @@ def _pair_minimum(q, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, pr
     r_k, o_k = np.empty((nj, 3, 3)), np.empty((nj, 3))
     motion, local = np.empty((3, 3)), np.empty((3, 3))
     wa, wb = np.empty((n_prim, 3)), np.empty((n_prim, 3))
-    normal, xa, xb = np.empty(3), np.empty(3), np.empty(3)
+    normal, xa, xb, origin = np.empty(3), np.empty(3), np.empty(3), np.zeros(3)
     for k in range(q.shape[0]):
         fk_one(q[k], parent, rot, trans, axis, kind, q_index, r_k, o_k, motion, local)
         for b in range(body_joint.shape[0]):
             place_body(r_k[body_joint[b]], o_k[body_joint[b]], prim_a, prim_b, body_start[b], body_start[b + 1],
-                       np.zeros(3), wa, wb)
+                       origin, wa, wb)
         for p in range(pairs.shape[0]):
             i, j = pairs[p, 0], pairs[p, 1]
             d = _pair_distance(wa, wb, prim_r, body_start[i], body_start[i + 1], body_start[j], body_start[j + 1],
@@ -318,7 +321,8 @@ def _self_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
         edges, window_placed = False, False
         for p in range(n_pair):
             ia, ib = pairs[p, 0], pairs[p, 1]
-            gap = np.sqrt(np.sum((centres[c, ia] - centres[c, ib]) ** 2)) - body_radius[ia] - body_radius[ib]
+            gap = np.sqrt((centres[c, ia, 0] - centres[c, ib, 0]) ** 2 + (centres[c, ia, 1] - centres[c, ib, 1]) ** 2
+                          + (centres[c, ia, 2] - centres[c, ib, 2]) ** 2) - body_radius[ia] - body_radius[ib]
             if gap - rel_bound[j, p] - required[p] > activation:
                 continue
             a0, a1, b0, b1 = body_start[ia], body_start[ia + 1], body_start[ib], body_start[ib + 1]
@@ -370,7 +374,8 @@ def _self_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                         fine = here
                         if fine > slack:
                             sample = k
-                            best_n[:], best_a[:], best_b[:] = normal, xa, xb
+                            for r in range(3):
+                                best_n[r], best_a[r], best_b[r] = normal[r], xa[r], xb[r]
                 if fine > slack:
                     slack = fine
                 else:  # the waypoint's witness stays (its bound was the tighter)
@@ -384,4 +389,5 @@ def _self_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                                   best_n[0], best_n[1], best_n[2], parent, axis, kind, q_index, row_a)
                 distance_jacobian(rots_k[sample], origins_k[sample], body_joint[ib], best_b[0], best_b[1], best_b[2],
                                   -best_n[0], -best_n[1], -best_n[2], parent, axis, kind, q_index, row_b)
-                out_jac[j, p] = row_a + row_b
+                for i in range(nq):
+                    out_jac[j, p, i] = row_a[i] + row_b[i]
