@@ -52,6 +52,13 @@ def objective_matrix(promp, covariance: str, full_reg: float = 0.05) -> np.ndarr
     raise InputError(f"covariance must be 'diag' or 'full', got {covariance!r}")
 
 
+def inverse_objective_matrix(d_matrix: np.ndarray) -> np.ndarray:
+    """``D^-1`` (exact for a diagonal ``D``)."""
+    if np.count_nonzero(d_matrix - np.diag(np.diag(d_matrix))) == 0:
+        return np.diag(1.0 / np.diag(d_matrix))
+    return np.linalg.inv(d_matrix)
+
+
 @dataclass(frozen=True, eq=False)
 class Evaluation:
     """A plan checked against every piece: ``states`` by piece name."""
@@ -93,7 +100,7 @@ class DeformationProblem:
     def __init__(self, robot, promp, d_matrix, margin, phase, weights, prediction: Prediction, phase_rate, *,
                  n_waypoints=30, n_limit_samples=64, position_tol=1e-4, velocity_tol=1e-3, activation=0.3,
                  hold=0.0, goal=None, goal_tol=None, rest=None, rows_per_window=2, target_slack=2e-3,
-                 obstacles=None, self_pairs=None):
+                 obstacles=None, self_pairs=None, d_inverse: np.ndarray | None = None):
         if not (np.isfinite(phase_rate) and phase_rate > 0):
             raise InputError(f"phase_rate must be positive, got {phase_rate}")
         w = np.asarray(weights, dtype=float)
@@ -106,8 +113,8 @@ class DeformationProblem:
         self.path = PathCheck(robot, promp, margin, phase, prediction, phase_rate, n_waypoints, activation, hold)
         self.continuity = Continuity(promp, phase, w, phase_rate, position_tol, velocity_tol)
         self.limits = JointLimits(robot, promp, phase, phase_rate, n_limit_samples)
-        self.goal = None
-        if goal_tol is not None:
+        self.goal = goal if isinstance(goal, Goal) else None  # a Goal piece is kept as given (a cache's)
+        if self.goal is None and goal_tol is not None:
             self.goal = Goal(promp, goal, goal_tol, np.zeros(self.nq) if rest is None else rest)
         self.link_clearance = LinkClearance(self.path, rows_per_window, target_slack)
         self.obstacles = None
@@ -119,7 +126,9 @@ class DeformationProblem:
         self.pieces = [p for p in (self.limits, self.continuity, self.goal, self.link_clearance, self.obstacles,
                                    self.self_collision) if p is not None]
         self.active = self._active_weights()
+        self._d_inv = d_inverse
         self._projector = self._equality_projector()
+        self._returned: np.ndarray | None = None
 
     # ------------------------------------------------------------ set-up
     def _active_weights(self) -> np.ndarray:
@@ -140,9 +149,10 @@ class DeformationProblem:
         return e, targets, d_inv, linalg.cho_factor(gram, lower=True)
 
     def d_inverse(self) -> np.ndarray:
-        if np.count_nonzero(self.d_matrix - np.diag(np.diag(self.d_matrix))) == 0:
-            return np.diag(1.0 / np.diag(self.d_matrix))
-        return np.linalg.inv(self.d_matrix)
+        """``D^-1`` (given by the caller, who keeps it across replans, or computed here)."""
+        if self._d_inv is None:
+            self._d_inv = inverse_objective_matrix(self.d_matrix)
+        return self._d_inv
 
     # --------------------------------------------------------- closed forms
     def matched(self, w) -> np.ndarray:
@@ -157,7 +167,16 @@ class DeformationProblem:
     def returned(self) -> np.ndarray:
         """The taught motion from here, ``P(mu_w)``: eq. (2)'s minimiser when nothing is
         in the way."""
-        return self.matched(self.mu)
+        if self._returned is None:
+            self._returned = self.matched(self.mu)
+            self._returned.setflags(write=False)
+        return self._returned
+
+    def reducible(self, objective: float) -> float:
+        """How much of ``objective`` any plan could still remove: its excess over the
+        taught motion's, the least objective any plan meeting the equalities has (the
+        weights of the past, which no plan can change, are in both)."""
+        return max(objective - self.objective(self.returned()), 0.0)
 
     # --------------------------------------------------------- evaluation
     def objective(self, w) -> float:

@@ -46,9 +46,9 @@ import numpy as np
 from ..errors import InputError
 from ..obstacle import ObstacleSet
 from .budget import CLOCKS, Clock
-from .goal import REST_SPEED, demonstrated_tolerance
+from .goal import REST_SPEED, Goal, demonstrated_tolerance
 from .obstacles import exempt_pairs
-from .problem import DeformationProblem, Evaluation, objective_matrix
+from .problem import DeformationProblem, Evaluation, inverse_objective_matrix, objective_matrix
 from .qp import StepQP
 from .self_collision import self_pairs
 from .starts import candidates, ranked
@@ -91,7 +91,8 @@ class SpatialDeformer:
     (rad/s) bound the jump at the current phase. ``trust_region`` (rad) is the first
     step bound per weight. ``time_budget`` (s) and ``max_iterations`` bound a solve, and
     a safe plan gets at most ``polish`` iterations to lower its objective in one replan,
-    ending early when a step would gain less than ``gain_tolerance`` of it (the next
+    ending early, before taking it, when the best step would gain less than
+    ``gain_tolerance`` of what any plan could still remove from the objective (the next
     replan goes on from it: eq. (2) is re-solved at every replan);
     ``clock``: "wall" (on a robot) or "modelled" (simulation: deterministic, see
     :mod:`armadapt.adapt.budget`). ``goal_tolerance``: ``"demonstrated"`` (default: every
@@ -127,6 +128,7 @@ class SpatialDeformer:
         self.robot, self.promp, self.margin = robot, promp, float(margin)
         self.covariance = covariance
         self.d_matrix = objective_matrix(promp, covariance, full_reg)
+        self.d_inverse = inverse_objective_matrix(self.d_matrix)
         self.scale = np.sqrt(np.diag(promp.sigma_w))
         h_scaled = 2.0 * self.scale[:, None] * self.d_matrix * self.scale[None, :]
         self.qp = StepQP(h_scaled, self.scale)
@@ -144,6 +146,7 @@ class SpatialDeformer:
         self.mean_goal = promp.mean(np.array([1.0]))[0]
         self._taught_end = np.abs(promp.mean_velocity(np.array([1.0]))[0])  # rad per unit phase
         self._tolerances: dict[bytes, np.ndarray] = {}
+        self._goals: dict[tuple[bytes, float], Goal] = {}  # Goal pieces by (goal, phase rate)
         self.previous: np.ndarray | None = None  # the last plan this deformer returned
         _check_positive(obstacle_margin, "obstacle_margin", allow_zero=True)
         self.obstacles = obstacles if isinstance(obstacles, ObstacleSet) else ObstacleSet(obstacles)
@@ -172,12 +175,25 @@ class SpatialDeformer:
             raise InputError(f"phase_rate must be positive, got {phase_rate}")
         if goal is None:
             goal = self.mean_goal
-        tol = self.goal_tolerances(goal) if self.goal_tolerance is not None else None
         obstacles = (self.obstacles, self.obstacle_margin, self.exempt) if len(self.obstacles) else None
         return DeformationProblem(self.robot, self.promp, self.d_matrix, self.margin, phase, weights, prediction,
-                                  phase_rate, hold=self.hold, goal=goal, goal_tol=tol,
-                                  rest=self._taught_end + REST_SPEED / phase_rate, obstacles=obstacles,
-                                  self_pairs=self.self_pairs, **self.options)
+                                  phase_rate, hold=self.hold, goal=self._goal_piece(goal, phase_rate),
+                                  obstacles=obstacles, self_pairs=self.self_pairs, d_inverse=self.d_inverse,
+                                  **self.options)
+
+    def _goal_piece(self, goal, phase_rate: float) -> Goal | None:
+        """The goal piece for ``goal`` at ``phase_rate`` (it depends on nothing else: kept
+        across replans); None for the free end."""
+        if self.goal_tolerance is None:
+            return None
+        goal = np.asarray(goal, dtype=float)
+        key = (goal.tobytes(), float(phase_rate))
+        if key not in self._goals:
+            if len(self._goals) > 64:  # a caller that changes its rate continuously
+                self._goals.clear()
+            self._goals[key] = Goal(self.promp, goal, self.goal_tolerances(goal),
+                                    self._taught_end + REST_SPEED / phase_rate)
+        return self._goals[key]
 
     # -------------------------------------------------------------- solve
     def solve(self, phase: float, weights, prediction, phase_rate: float, goal=None) -> Deformation:
@@ -284,9 +300,17 @@ class SpatialDeformer:
                 if stalled:
                     break
                 continue
+            if _stationary(current, step, trust):
+                stalled = True  # the linearised problem itself sees no way out: another start might
+                clock.iteration_done()
+                break
+            gain = current.objective - prob.objective(current.weights + step.dw)  # exact: f is quadratic
+            if current.feasible and gain < self._enough(prob, current):
+                converged = True  # safe, and the best step left gains almost nothing: no need to take it
+                clock.iteration_done()
+                break
             candidate = prob.evaluate(current.weights + step.dw, jacobian=True, near=current, trust=trust)
             clock.charge("evaluate")
-            gain = current.objective - prob.objective(current.weights + step.dw)  # exact: f is quadratic
             if _accept(candidate, current):
                 predicted = current.clearance_violation - step.tau
                 actual = current.clearance_violation - candidate.clearance_violation
@@ -298,7 +322,7 @@ class SpatialDeformer:
             else:
                 trust *= 0.4
                 stalled = trust.max() < 1e-4
-            converged = current.feasible and gain < self.gain_tolerance * max(current.objective, 1.0)
+            converged = current.feasible and gain < self._enough(prob, current)
             polished += int(current.feasible)
             history.append(current.violation)
             # unsafe and hardly closing in over the last three iterations: a local minimum
@@ -310,10 +334,25 @@ class SpatialDeformer:
                 break
         return _Run(best, iterations, converged, stalled and not best.feasible)
 
+    def _enough(self, prob: DeformationProblem, current: Evaluation) -> float:
+        """The least objective gain worth a step: ``gain_tolerance`` of what any plan could
+        still remove from ``current``'s objective (at least of 1, a squared standard deviation)."""
+        return self.gain_tolerance * max(prob.reducible(current.objective), 1.0)
+
     def _result(self, ev: Evaluation, status: str, iterations: int, clock: Clock, start: str) -> Deformation:
         weights = ev.weights.copy()
         weights.setflags(write=False)
         return Deformation(weights, ev.min_clearance(), status, iterations, clock.wall(), ev.objective, start)
+
+
+def _stationary(current: Evaluation, step, trust: np.ndarray) -> bool:
+    """An unsafe plan where the QP's best step, not held back by the trust region, still
+    leaves almost all of the clearance violation (and nothing else is violated): a
+    stationary point of the linearised violation, where more iterations do not help."""
+    if current.feasible or current.violation > current.clearance_violation:
+        return False
+    inside = np.max(np.abs(step.dw) / np.maximum(trust, 1e-12)) < 0.95
+    return inside and step.tau >= (1.0 - STALL) * current.clearance_violation
 
 
 def _accept(candidate: Evaluation, current: Evaluation) -> bool:
