@@ -72,19 +72,20 @@ class LinkClearance:
     def rows(self, state: ClearanceState, trust: np.ndarray) -> Rows:
         pc, path = state.path, self.path
         target = self.target_slack if state.violation > 0.0 else 0.1 * self.target_slack
-        need = (pc.distance - pc.inflation[:, :, None] - self.margin - target)[1:]  # (J-1, B, k)
-        grad = pc.jacobian[1:]  # (J-1, B, k, nq)
-        reach = np.abs(grad) @ trust_per_joint(trust, self.nq)
-        keep = np.isfinite(need) & (need < reach + 1e-3)
-        j, b, k = np.nonzero(keep)
-        need, grad = need[j, b, k], grad[j, b, k]
-        order = np.lexsort((need, j))
+        n_body, n_keep = pc.distance.shape[1:]
+        # flat over (window after the first, body, sphere); no sphere: need = inf, never kept
+        need = (pc.distance[1:] - pc.inflation[1:, :, None] - (self.margin + target)).reshape(-1)
+        grad = pc.jacobian[1:].reshape(-1, self.nq)
+        reach = np.abs(grad).dot(trust_per_joint(trust, self.nq))
+        kept = np.flatnonzero(need < reach + 1e-3)
+        window, body = kept // (n_body * n_keep), (kept // n_keep) % n_body
+        need, grad = need[kept], grad[kept]
+        order = np.lexsort((need, window))
         picked = np.zeros(len(order), dtype=np.bool_)
-        _pick(j[order], grad[order], self.rows_per_window, picked)
+        _pick(window[order], grad[order], self.rows_per_window, picked)
         chosen = order[picked]
-        phi = path.phi_fine[pc.sample[1:][j[chosen], b[chosen]]]
-        g = grad[chosen]
-        a = (g[:, :, None] * phi[:, None, :]).reshape(len(chosen), self.nq * self.n_basis)
+        phi = path.phi_fine[pc.sample[1:][window[chosen], body[chosen]]]
+        a = (grad[chosen][:, :, None] * phi[:, None, :]).reshape(len(chosen), self.nq * self.n_basis)
         return Rows(a, -need[chosen], np.full(len(chosen), np.inf), "soft")
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:

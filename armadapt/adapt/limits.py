@@ -89,17 +89,19 @@ class JointLimits:
         """The rows a step inside ``trust`` can reach: positions within a joint's largest
         weight step of a limit, velocities within ``sum_n |phi_n'| trust``."""
         step = trust_per_joint(trust, self.nq)
-        lo, hi = self.lower + state.pad_q, self.upper - state.pad_q
+        below, above = state.q - (self.lower + state.pad_q), (self.upper - state.pad_q) - state.q  # (K, nq)
         v = self.v_max - state.pad_v
-        near_q = ((state.q - lo < step) | (hi - state.q < step)).ravel()
-        near_v = (np.abs(state.dq) + self._dreach[:, None] * step[None, :] > v).ravel()
-        kq, iq = np.divmod(np.flatnonzero(near_q), self.nq)
-        kv, iv = np.divmod(np.flatnonzero(near_v), self.nq)
-        q, dq = state.q.ravel()[near_q], state.dq.ravel()[near_v]
-        a = np.concatenate([joint_rows(self.phi[kq], iq, self.nq), joint_rows(self.dphi[kv], iv, self.nq)])
-        low = np.concatenate([lo[iq] - q, -v[iv] - dq])
-        high = np.concatenate([hi[iq] - q, v[iv] - dq])
-        return Rows(a, low, high, "hard")
+        idx_q = np.flatnonzero((below < step) | (above < step))  # flat (sample, joint)
+        idx_v = np.flatnonzero(np.abs(state.dq) + self._dreach[:, None] * step[None, :] > v)
+        n_q, n_v = len(idx_q), len(idx_v)
+        a = np.zeros((n_q + n_v, self.nq, self.promp.n_basis))
+        a[np.arange(n_q), idx_q % self.nq] = self.phi[idx_q // self.nq]
+        a[n_q + np.arange(n_v), idx_v % self.nq] = self.dphi[idx_v // self.nq]
+        dq = state.dq.ravel()[idx_v]
+        v_rows = v[idx_v % self.nq]
+        low = np.concatenate([-below.ravel()[idx_q], -v_rows - dq])
+        high = np.concatenate([above.ravel()[idx_q], v_rows - dq])
+        return Rows(a.reshape(n_q + n_v, self.nq * self.promp.n_basis), low, high, "hard")
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
         """Every row as ``g(w) >= 0`` (pads held at ``w``) and its gradient."""

@@ -82,22 +82,20 @@ class StepQP:
         hard = [r for r in rows if r.kind != "soft" and len(r)]
         n, m_soft = len(cols), sum(len(r) for r in soft)
         m_hard = sum(len(r) for r in hard)
-        c = np.zeros((m_soft + m_hard, n + 1))
-        lo = np.empty(m_soft + m_hard)
-        hi = np.full(m_soft + m_hard, INF)
-        at = 0
-        for r in soft + hard:
-            c[at:at + len(r), :n] = r.A[:, cols]
-            lo[at:at + len(r)] = r.lo
-            if r.kind != "soft":
-                hi[at:at + len(r)] = r.hi
-            at += len(r)
-        c[:, :n] *= s
+        blocks = soft + hard
+        c = np.empty((m_soft + m_hard, n + 1))
+        if blocks:
+            c[:, :n] = np.vstack([r.A for r in blocks])[:, cols] * s
+            lo = np.concatenate([r.lo for r in blocks])
+            hi = np.concatenate([np.full(len(r), INF) if r.kind == "soft" else r.hi for r in blocks])
+        else:
+            lo, hi = np.empty(0), np.empty(0)
         c[:m_soft, n] = 1.0
+        c[m_soft:, n] = 0.0
         if not exact and m_hard:
             lo[m_soft:], hi[m_soft:] = _reachable(c[m_soft:, :n], lo[m_soft:], hi[m_soft:], box)
         h = np.zeros((n + 1, n + 1))
-        h[:n, :n] = self.h_scaled[np.ix_(cols, cols)]
+        h[:n, :n] = self.h_scaled[cols[:, None], cols]
         h[n, n] = 2.0  # tau enters the price linearly; a unit curvature keeps H definite (2 tau^2 << price tau)
         g = np.concatenate([s * grad[cols], [self.price]])
         if self.damped and not exact:
