@@ -94,8 +94,11 @@ class RBFBasis:
         """
         if order not in (0, 1, 2, 3):
             raise InputError(f"derivative bound order must be 0-3, got {order!r}")
-        key = (tuple(self.centers.tolist()), self.width, order)
+        key = (id(self.centers), self.width, order)
         cached = _BOUNDS.get(key)
+        if cached is not None and cached[0] is not self.centers:
+            cached = None  # another basis whose centres reuse a freed id
+        cached = cached[1] if cached is not None else None
         if cached is None:
             z = np.linspace(0.0, 1.0, 4001)
             if order < 3:
@@ -103,8 +106,9 @@ class RBFBasis:
             else:
                 step = 1e-5
                 values = (self(z + step, 2) - self(z - step, 2)) / (2.0 * step)
-            cached = _BOUNDS[key] = 1.02 * np.abs(values).max(axis=0)
+            cached = 1.02 * np.abs(values).max(axis=0)
             cached.setflags(write=False)
+            _BOUNDS[key] = (self.centers, cached)  # holding the centres keeps their id unique
         return cached
 
     def reference(self, z, derivative: int = 0) -> np.ndarray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rows import Rows, joint_rows
+from .rows import Rows, block_rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,9 +41,7 @@ class Continuity:
         self.position_tol = float(position_tol)
         self.dq_tol = float(velocity_tol) / self.rate
         self.tolerance = float(tolerance)
-        joints = np.arange(self.nq)
-        self.A = np.vstack([joint_rows(np.tile(self.phi, (self.nq, 1)), joints, self.nq),
-                            joint_rows(np.tile(self.dphi, (self.nq, 1)), joints, self.nq)])
+        self.A = np.vstack([block_rows(self.phi, self.nq), block_rows(self.dphi, self.nq)])
         self.target = np.concatenate([self.q_now, self.dq_now])
         self.tol = np.concatenate([np.full(self.nq, self.position_tol), np.full(self.nq, self.dq_tol)])
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from .rows import Rows, joint_rows
+from .rows import Rows, block_rows
 
 REST_SPEED = 0.02  # rad/s: the end speed a motion may keep beyond the taught one's
 
@@ -61,9 +61,7 @@ class Goal:
         self.goal, self.tolerance = goal, tol
         self.rest = np.broadcast_to(np.asarray(rest, dtype=float), (self.nq,)).copy()
         self.phi, self.dphi = promp.basis(1.0), promp.basis(1.0, 1)
-        joints = np.arange(self.nq)
-        self.A = np.vstack([joint_rows(np.tile(self.phi, (self.nq, 1)), joints, self.nq),
-                            joint_rows(np.tile(self.dphi, (self.nq, 1)), joints, self.nq)])
+        self.A = np.vstack([block_rows(self.phi, self.nq), block_rows(self.dphi, self.nq)])
         self.target = np.concatenate([goal, np.zeros(self.nq)])
         self.tol = np.concatenate([self.tolerance, self.rest])
         self.qp_tolerance = float(tolerance_qp)
@@ -72,6 +70,12 @@ class Goal:
         err = self.A @ np.asarray(w, dtype=float) - self.target
         over = float(np.max(np.abs(err) - self.tol))
         return GoalState(err[: self.nq], err[self.nq:], max(over - self.qp_tolerance, 0.0))
+
+    def violations(self, weights: np.ndarray) -> np.ndarray:
+        """:attr:`GoalState.violation` of many plans at once, (C, n) -> (C,)."""
+        err = np.atleast_2d(weights) @ self.A.T - self.target  # (C, 2 nq)
+        over = (np.abs(err) - self.tol).max(axis=1)
+        return np.maximum(over - self.qp_tolerance, 0.0)
 
     def rows(self, state: GoalState, trust: np.ndarray) -> Rows:
         err = np.concatenate([state.position_error, state.end_velocity])

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .path import span
 from .rows import Rows, joint_rows, trust_per_joint
 
 
@@ -43,7 +44,7 @@ class JointLimits:
     def __init__(self, robot, promp, phase: float, phase_rate: float, n_samples: int = 64, pad: float = 1e-3,
                  tolerance: float = 1e-6):
         self.promp, self.nq = promp, promp.n_joints
-        self.z = np.linspace(phase, 1.0, max(int(n_samples), 2))
+        self.z = span(float(phase), max(int(n_samples), 2))
         self.h = float(self.z[1] - self.z[0])
         self.phi = promp.basis(self.z)
         self.dphi = promp.basis(self.z, 1)

@@ -60,6 +60,14 @@ MERGE_TOLERANCE = 0.02  # m an arm sphere's particles may spread and still be se
 SUBSAMPLES = 4  # fine intervals per half window
 
 
+def span(start: float, count: int) -> np.ndarray:
+    """``count`` evenly spaced phases from ``start`` to exactly 1 (``np.linspace`` without
+    its overhead, for the grids every replan rebuilds)."""
+    out = start + (1.0 - start) / (count - 1) * np.arange(count, dtype=float)
+    out[-1] = 1.0
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class PathClearance:
     """A plan checked against the spheres (lengths in m), per window j and body b.
@@ -117,14 +125,14 @@ class PathCheck:
     # ------------------------------------------------------------ set-up
     def _grid(self, n: int) -> None:
         n_wp = max(int(n), 2)
-        z = np.linspace(self.phase, 1.0, n_wp)
+        z = span(self.phase, n_wp)
         self.z = z
         self.times = self.arrival(z)
         spacing = z[1] - z[0]
         self.window = np.column_stack([np.maximum(z - 0.5 * spacing, z[0]), np.minimum(z + 0.5 * spacing, z[-1])])
         self.half_width = np.maximum(z - self.window[:, 0], self.window[:, 1] - z)  # (J,)
         n_fine = (n_wp - 1) * 2 * SUBSAMPLES + 1
-        self.z_fine = np.linspace(self.phase, 1.0, n_fine)
+        self.z_fine = span(self.phase, n_fine)
         self.h_fine = self.z_fine[1] - self.z_fine[0]
         self.phi_fine, self.dphi_fine, self.ddphi_fine = self.promp.basis.with_derivatives(self.z_fine)
         centre = 2 * SUBSAMPLES * np.arange(n_wp)
@@ -241,8 +249,8 @@ def capsule_shift(a0, b0, a1, b1, start, stop):  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, body_start, body_joint,
                  body_centre, body_radius, stride, half, curve_coarse, curve_fine, centers, radii, g_centre,
-                 g_radius, g_size, margin, activation, want_jac, empty, known, cushion, out_sample, out_dist, out_sphere,
-                 out_jac, out_infl, out_slack, out_refined):  # pragma: no cover - compiled
+                 g_radius, g_size, margin, activation, want_jac, empty, known, cushion, out_sample, out_dist,
+                 out_sphere, out_jac, out_infl, out_slack, out_refined):  # pragma: no cover - compiled
     """Per window j (waypoint = fine phase ``stride * j``, edges ``half`` fine phases
     away) and body b (module docstring):
 

@@ -52,6 +52,9 @@ def objective_matrix(promp, covariance: str, full_reg: float = 0.05) -> np.ndarr
     raise InputError(f"covariance must be 'diag' or 'full', got {covariance!r}")
 
 
+LINEAR_PIECES = ("limits", "continuity", "goal")
+
+
 def inverse_objective_matrix(d_matrix: np.ndarray) -> np.ndarray:
     """``D^-1`` (exact for a diagonal ``D``)."""
     if np.count_nonzero(d_matrix - np.diag(np.diag(d_matrix))) == 0:
@@ -76,6 +79,13 @@ class Evaluation:
         """Largest violation any plan can still change (m for clearance, rad or rad/s for
         the others)."""
         return max(s.violation for s in self.states.values())
+
+    @property
+    def linear_violation(self) -> float:
+        """Largest violation of the pieces linear in ``w`` (limits, continuity, goal; rad or
+        rad/s): a plan that keeps these exists whenever the motion can still arrive within
+        the limits, so they come before any clearance."""
+        return max((s.violation for n, s in self.states.items() if n in LINEAR_PIECES), default=0.0)
 
     @property
     def clearance_violation(self) -> float:
@@ -138,15 +148,16 @@ class DeformationProblem:
         return np.tile(peak, self.nq)
 
     def _equality_projector(self):
-        rows, targets = [self.continuity.equalities()], None
+        """``(E, e, K)`` with ``K = D^-1 E^T (E D^-1 E^T)^-1`` (n, m): ``P(w) = w + K (e - E w)``."""
+        rows = [self.continuity.equalities()]
         if self.goal is not None:
             rows.append(self.goal.equalities())
         e = np.vstack([r[0] for r in rows])
         targets = np.concatenate([r[1] for r in rows])
-        d_inv = self.d_inverse()
-        gram = e @ d_inv @ e.T
+        spread = self.d_inverse() @ e.T  # (n, m)
+        gram = e @ spread
         gram += 1e-12 * max(float(np.trace(gram)) / len(gram), 1e-300) * np.eye(len(gram))
-        return e, targets, d_inv, linalg.cho_factor(gram, lower=True)
+        return e, targets, np.linalg.solve(gram, spread.T).T  # gram is symmetric
 
     def d_inverse(self) -> np.ndarray:
         """``D^-1`` (given by the caller, who keeps it across replans, or computed here)."""
@@ -158,10 +169,10 @@ class DeformationProblem:
     def matched(self, w) -> np.ndarray:
         """``w`` moved the least (D-metric) to continue the executed plan exactly (and end
         exactly at the goal when one is kept); ``w`` (n,) or (C, n)."""
-        e, target, d_inv, factor = self._projector
+        e, target, gain = self._projector
         w = np.asarray(w, dtype=float)
         gap = target[:, None] - e @ np.atleast_2d(w).T  # (m, C)
-        moved = np.atleast_2d(w) + (d_inv @ e.T @ linalg.cho_solve(factor, gap)).T
+        moved = np.atleast_2d(w) + (gain @ gap).T
         return moved[0] if w.ndim == 1 else moved
 
     def returned(self) -> np.ndarray:

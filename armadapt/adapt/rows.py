@@ -63,6 +63,16 @@ def joint_rows(basis_rows: np.ndarray, joints: np.ndarray, n_joints: int) -> np.
     return out.reshape(count, n_joints * n)
 
 
+def block_rows(basis_row: np.ndarray, n_joints: int) -> np.ndarray:
+    """``(n_joints, n_joints * N)``: row i applies ``basis_row`` (N,) to joint i's weights
+    (one row per joint, as :func:`joint_rows` with every joint once)."""
+    n = len(basis_row)
+    out = np.zeros((n_joints, n_joints, n))
+    index = np.arange(n_joints)
+    out[index, index] = basis_row
+    return out.reshape(n_joints, n_joints * n)
+
+
 def trust_per_joint(trust: np.ndarray, n_joints: int) -> np.ndarray:
     """Largest weight step per joint (rad): normalised basis functions move a joint by at
     most its largest weight change, so this bounds ``|dq_i(z)|`` at every phase."""

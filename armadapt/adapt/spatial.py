@@ -110,7 +110,7 @@ class SpatialDeformer:
                  n_limit_samples: int = 64, position_tol: float = 1e-4, velocity_tol: float = 1e-3,
                  trust_region: float = 0.3, max_iterations: int = 40, time_budget: float = 0.01,
                  clock: str = "wall", init_from_demos: bool = True, rows_per_window: int = 2,
-                 full_reg: float = 0.05, restarts: int = 4, polish: int = 3, gain_tolerance: float = 0.02,
+                 full_reg: float = 0.05, restarts: int = 4, polish: int = 1, gain_tolerance: float = 0.02,
                  hold: float = 0.0,
                  goal_tolerance: float | str | None = GOAL_DEFAULT, obstacles=(), obstacle_margin: float = 0.02,
                  self_margin: float | None = 0.01):
@@ -218,7 +218,7 @@ class SpatialDeformer:
         home = prob.returned()
         if _same_plan(prob, given.weights, home):
             return self._result(given, "clear", 0, clock, "given")
-        back = prob.evaluate(home, jacobian=True)
+        back = prob.evaluate(home)  # returned as it is, or not used: no Jacobians
         clock.charge("evaluate")
         if back.feasible and not back.inside_now:
             return self._result(back, "deformed", 0, clock, "returned")
@@ -309,7 +309,10 @@ class SpatialDeformer:
                 converged = True  # safe, and the best step left gains almost nothing: no need to take it
                 clock.iteration_done()
                 break
-            candidate = prob.evaluate(current.weights + step.dw, jacobian=True, near=current, trust=trust)
+            # the last polish step of a safe plan ends the run whatever comes out (a safe
+            # candidate is the answer, an unsafe one is refused): its rows are never built
+            last = current.feasible and polished + 1 >= self.polish
+            candidate = prob.evaluate(current.weights + step.dw, jacobian=not last, near=current, trust=trust)
             clock.charge("evaluate")
             if _accept(candidate, current):
                 predicted = current.clearance_violation - step.tau
@@ -356,14 +359,21 @@ def _stationary(current: Evaluation, step, trust: np.ndarray) -> bool:
 
 
 def _accept(candidate: Evaluation, current: Evaluation) -> bool:
-    """Filter acceptance: less violation, or still feasible with a lower objective."""
+    """Filter acceptance: the linear pieces first (less of their violation, never more),
+    then less violation, or still feasible with a lower objective."""
+    if abs(candidate.linear_violation - current.linear_violation) > 1e-6:
+        return candidate.linear_violation < current.linear_violation
     if candidate.violation < current.violation - 1e-6:
         return True
     return candidate.feasible and current.feasible and candidate.objective < current.objective
 
 
 def _better(a: Evaluation, b: Evaluation) -> bool:
-    """``a`` is a better answer than ``b``: less violation, or as safe and cheaper."""
+    """``a`` is a better answer than ``b``: it keeps the limits, continuity and goal
+    better (a plan that breaks them to gain clearance is no answer: the arm would not
+    arrive); as well, less violation, or as safe and cheaper."""
+    if abs(a.linear_violation - b.linear_violation) > 1e-9:
+        return a.linear_violation < b.linear_violation
     if a.violation < b.violation - 1e-9:
         return True
     return a.violation <= b.violation + 1e-9 and a.objective < b.objective

@@ -18,7 +18,8 @@ when one is kept; :meth:`~armadapt.adapt.problem.DeformationProblem.matched`). T
 ranked by a cheap estimate of their violation on the windows the executed plan
 violates: the distance of every blocked body at those waypoints to the bounding balls
 of the forecast steps (one ball per step instead of 50 particles: conservative, and
-fifty times cheaper), plus their joint-limit violation; ties go to the lower objective.
+fifty times cheaper), plus their joint-limit and goal violations; ties go to the lower
+objective.
 """
 
 from __future__ import annotations
@@ -98,6 +99,8 @@ def ranked(prob: DeformationProblem, ev: Evaluation, options: list[tuple[str, np
     windows = np.flatnonzero(blocked.any(axis=1))
     weights = np.array([w for _, w in options])
     limit = prob.limits.violations(weights)
+    if prob.goal is not None:  # a start that does not arrive at rest is far from an answer
+        limit = limit + prob.goal.violations(weights)
     if len(windows):
         path = prob.path
         n_opt, n_win = len(options), len(windows)
