@@ -31,6 +31,9 @@ competes with it for the GIL; a worker that fails, dies or answers late is repor
 the status and the arm comes to rest within its limits (``block_on_handover=True``
 waits at each hand-over, at most ``handover_timeout`` s, for deterministic replays).
 With ``threaded=False`` the replan runs inside the step (simulation and tests).
+``worker_cpus`` (Linux) runs the worker on those CPUs only; with the control thread
+pinned to another (:func:`armadapt.worker.pin_to_cpus`) the replans neither preempt it
+nor evict its caches.
 
 The phase follows the wanted rate under the joint acceleration and jerk limits the path
 implies (a one-joint Ruckig in phase), so stops, hard stops and resumptions are within
@@ -68,7 +71,7 @@ from .promp import ProMP
 from .replan import Replanner, ReplanRequest, ReplanResult
 from .status import Reason, Status, Word
 from .wire import decode_reply, encode_result
-from .worker import Failure, InlineWorker, ProcessWorker
+from .worker import Failure, InlineWorker, ProcessWorker, checked_cpus
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +154,8 @@ class Adapter:
                  ssm: SpeedSeparationMonitor | None = SpeedSeparationMonitor(), threaded: bool = False,
                  block_on_handover: bool = False, lost_timeout: float = 0.3, repeat: bool = True,
                  patience: float = 2.0, prediction_seed: int = 0, late_after: float | None = None,
-                 handover_timeout: float = 1.0, obstacles=(), obstacle_margin: float = 0.02):
+                 handover_timeout: float = 1.0, obstacles=(), obstacle_margin: float = 0.02,
+                 worker_cpus=None):
         if mode not in MODES:
             raise InputError(f"mode must be one of {MODES}, got {mode!r}")
         motions = [promp] if isinstance(promp, ProMP) else list(promp)
@@ -199,7 +203,9 @@ class Adapter:
                         obstacle_margin=_number(obstacle_margin, "obstacle_margin"))
             if self.threaded:  # room for a result: its forecast's points, twice over, and the rest
                 points = 8 * 3 * self.n_particles * max(int(round(self.horizon / self.forecast_dt)), 1)
-                self._worker = ProcessWorker(args, result_capacity=2 * points + (1 << 20), predictor=predictor)
+                cpus = None if worker_cpus is None else checked_cpus(worker_cpus, "worker_cpus")
+                self._worker = ProcessWorker(args, result_capacity=2 * points + (1 << 20), predictor=predictor,
+                                             cpus=cpus)
             else:
                 self._worker = InlineWorker(lambda: Replanner(**args))
         inline = self._worker.replanner if isinstance(self._worker, InlineWorker) else None

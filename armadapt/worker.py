@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ArmadaptError
+from .errors import ArmadaptError, InputError
 from .mailbox import Mailbox, SampleRing
 from .wire import decode_reply, decode_request, encode_error, encode_request, encode_result
 
@@ -95,7 +95,7 @@ class ProcessWorker:
     """
 
     def __init__(self, replanner_args: dict, start_timeout: float = START_TIMEOUT,
-                 result_capacity: int = 1 << 22, predictor=None):
+                 result_capacity: int = 1 << 22, predictor=None, cpus: frozenset[int] | None = None):
         ctx = mp.get_context("spawn")
         self._closed = True  # until everything below exists
         self._samples = SampleRing.create(SAMPLE_RING) if predictor is not None else None
@@ -107,7 +107,7 @@ class ProcessWorker:
             self._conn, child = ctx.Pipe(duplex=True)
             boxes = (self._requests.name, self._replies.name, self._forecasts.name,
                      None if self._samples is None else self._samples.name)
-            self.process = ctx.Process(target=_serve, args=(child, replanner_args, predictor, boxes),
+            self.process = ctx.Process(target=_serve, args=(child, replanner_args, predictor, boxes, cpus),
                                        name="armadapt-replan", daemon=True)
             self.process.start()
         except BaseException:
@@ -258,14 +258,17 @@ class ProcessWorker:
             pass
 
 
-def _serve(conn, replanner_args: dict, predictor, boxes: tuple) -> None:  # pragma: no cover
+def _serve(conn, replanner_args: dict, predictor, boxes: tuple, cpus=None) -> None:  # pragma: no cover
     """The worker process: build the replanner, then answer the newest request, polling
     the request mailbox every ``POLL_INTERVAL`` s and the pipe for stop, the learned
     predictor and test faults. With a ``predictor`` it learns from the samples in the
-    ring and makes the forecast snapshot of each request that comes without one."""
+    ring and makes the forecast snapshot of each request that comes without one. With
+    ``cpus`` it runs on those CPUs only (away from the control thread's)."""
     from .replan import Replanner
 
     try:
+        if cpus:
+            os.sched_setaffinity(0, cpus)
         requests, replies, forecasts = (Mailbox.attach(name) for name in boxes[:3])
         samples = SampleRing.attach(boxes[3]) if boxes[3] is not None else None
         replanner = Replanner(**replanner_args)
@@ -327,3 +330,28 @@ def _learn(predictor, samples: SampleRing, upto: int | None = None) -> None:  # 
             elbow, shoulder = row[4:7], row[7:10]
             predictor.observe(row[0], row[1:4], elbow=None if np.isposinf(elbow[0]) else elbow,
                               shoulder=None if np.isposinf(shoulder[0]) else shoulder)
+
+
+def pin_to_cpus(cpus) -> frozenset[int]:
+    """Run the calling thread on ``cpus`` only (Linux ``sched_setaffinity``); returns them.
+    A control thread pinned to its own core, with the replanning worker on the others
+    (``Adapter(..., worker_cpus=...)``), is not preempted by the replans nor has its
+    caches evicted by them (see BENCHMARKS.md)."""
+    wanted = checked_cpus(cpus, "cpus")
+    os.sched_setaffinity(0, wanted)
+    return wanted
+
+
+def checked_cpus(cpus, name: str) -> frozenset[int]:
+    """``cpus`` as a set of CPUs this process may use, or an InputError naming ``name``."""
+    if not hasattr(os, "sched_setaffinity"):
+        raise InputError(f"{name}: pinning to CPUs needs Linux (os.sched_setaffinity)")
+    try:
+        wanted = frozenset(int(c) for c in cpus)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a set of CPU numbers, got {cpus!r}") from None
+    allowed = os.sched_getaffinity(0)
+    if not wanted or not wanted <= allowed:
+        raise InputError(f"{name} must be a non-empty subset of the CPUs this process may use "
+                         f"{sorted(allowed)}, got {sorted(wanted)}")
+    return wanted

@@ -21,8 +21,9 @@ One replan:
 1. The taught motion from here, ``P(mu_w)`` (closed form: continuity, and the goal),
    is where a plan returns once the person has gone. If the executed plan is safe and
    already equal to it: ``"clear"``, a cheap check and no solve.
-2. A safe executed plan that is not: ``P(mu_w)`` itself if it is safe, else the SQP from
-   the executed plan, which pulls it back as far as the constraints allow.
+2. A safe executed plan that is not: the SQP from it, with a first trust region that
+   reaches ``P(mu_w)``: with nothing in the way its first step lands there, else it pulls
+   the plan back as far as the linearised margin allows.
 3. An unsafe one: candidate starts (:mod:`armadapt.adapt.starts`: the executed and
    previous plans, the taught motion, the demonstrations, detours of the joints that
    move the blocked link), ranked cheaply; the SQP runs from the best, then the next,
@@ -55,6 +56,7 @@ from .starts import candidates, ranked
 
 GOAL_DEFAULT = "demonstrated"
 STALL = 0.05  # an unsafe run that lowers its violation by less than this over three iterations has stalled
+SAFE_REFUSALS = 2  # refused steps after which a safe plan is kept for this replan
 UNCHANGED = 1e-3  # rad: plans this close on every remaining phase are the same plan (1 mm at 1 m)
 
 
@@ -218,13 +220,14 @@ class SpatialDeformer:
         home = prob.returned()
         if _same_plan(prob, given.weights, home):
             return self._result(given, "clear", 0, clock, "given")
-        back = prob.evaluate(home)  # returned as it is, or not used: no Jacobians
-        clock.charge("evaluate")
-        if back.feasible and not back.inside_now:
-            return self._result(back, "deformed", 0, clock, "returned")
-        run = self._sqp(prob, given, clock)
+        # a trust region that reaches the taught motion: with nothing in the way the first
+        # step lands on it (the QP's minimiser), else as close as the linearised margin allows
+        reach = np.clip(np.abs(home - given.weights), 0.1 * self.trust_region, 4.0 * self.trust_region)
+        run = self._sqp(prob, given, clock, np.where(prob.active, reach, 0.0))
         moved = run.best is not given and not _same_plan(prob, run.best.weights, given.weights)
-        return self._result(run.best, "deformed" if moved else "clear", run.iterations, clock, "given")
+        returned = moved and _same_plan(prob, run.best.weights, home)
+        return self._result(run.best, "deformed" if moved else "clear", run.iterations, clock,
+                            "returned" if returned else "given")
 
     def _deform(self, prob: DeformationProblem, given: Evaluation, clock: Clock) -> Deformation:
         """An unsafe plan: SQP from the ranked starts until one converges safe."""
@@ -281,13 +284,16 @@ class SpatialDeformer:
                                                   False, path.activation, path.groups.take([-1]))
         return bool(end.min - self.margin < -0.02)
 
-    def _sqp(self, prob: DeformationProblem, current: Evaluation, clock: Clock) -> _Run:
-        """Trust-region SQP from ``current`` until converged, stalled or out of budget."""
+    def _sqp(self, prob: DeformationProblem, current: Evaluation, clock: Clock, trust=None) -> _Run:
+        """Trust-region SQP from ``current`` (first trust region ``trust``, rad per weight;
+        default ``trust_region``) until converged, stalled or out of budget. A safe plan
+        takes at most ``polish`` steps and has its steps refused at most twice."""
         best = current
-        trust = np.where(prob.active, self.trust_region, 0.0)
-        iterations, converged, stalled, polished = 0, False, False, 0
+        trust = np.where(prob.active, self.trust_region, 0.0) if trust is None else np.array(trust, dtype=float)
+        iterations, converged, stalled, polished, refused = 0, False, False, 0, 0
         history = [current.violation]  # violation after each iteration, while unsafe
-        while iterations < self.max_iterations and clock.has_time() and polished < self.polish:
+        while (iterations < self.max_iterations and clock.has_time() and polished < self.polish
+               and refused < SAFE_REFUSALS):
             clock.iteration_started()
             iterations += 1
             step = self.qp.solve(prob.objective_gradient(current.weights), prob.rows(current, trust), trust,
@@ -311,7 +317,8 @@ class SpatialDeformer:
                 break
             # the last polish step of a safe plan ends the run whatever comes out (a safe
             # candidate is the answer, an unsafe one is refused): its rows are never built
-            last = current.feasible and polished + 1 >= self.polish
+            was_safe = current.feasible
+            last = was_safe and polished + 1 >= self.polish
             candidate = prob.evaluate(current.weights + step.dw, jacobian=not last, near=current, trust=trust)
             clock.charge("evaluate")
             if _accept(candidate, current):
@@ -326,7 +333,8 @@ class SpatialDeformer:
                 trust *= 0.4
                 stalled = trust.max() < 1e-4
             converged = current.feasible and gain < self._enough(prob, current)
-            polished += int(current.feasible)
+            polished += int(current.feasible and current is candidate)
+            refused += int(was_safe and current is not candidate)
             history.append(current.violation)
             # unsafe and hardly closing in over the last three iterations: a local minimum
             # of the violation, where another start does better than more iterations

@@ -13,6 +13,7 @@ same loop with the collector on is measured too.
 from __future__ import annotations
 
 import gc
+import os
 import time
 
 import numpy as np
@@ -25,6 +26,7 @@ from ..scene import Scene
 from ..sim.human import SimulatedHuman
 from ..sim.runner import human_params, learn_human
 from ..status import Reason
+from ..worker import pin_to_cpus
 from .harness import Section, Timing, fmt_time
 
 
@@ -58,9 +60,22 @@ def paced(rate: float, n: int, call, wait: str = "spin", collect: bool = False) 
 
 
 def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate: float = 100.0,
-                 collect: bool = False, seed: int = 0, wait: str = "spin") -> dict:
+                 collect: bool = False, seed: int = 0, wait: str = "spin", pinned: bool = False) -> dict:
     """The adapter in the loop; returns step times (s), the commands' status reasons,
-    the replans taken over and the period."""
+    the replans taken over and the period. ``pinned``: the control thread on the first
+    CPU this process may use, the worker on the others (needs two)."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    pinned = pinned and len(cpus) >= 2
+    try:
+        if pinned:
+            pin_to_cpus(cpus[:1])
+        return _control_loop(rate, seconds, mode, marker_rate, collect, seed, wait, cpus[1:] if pinned else None)
+    finally:
+        if pinned:
+            pin_to_cpus(cpus)
+
+
+def _control_loop(rate, seconds, mode, marker_rate, collect, seed, wait, worker_cpus) -> dict:
     scene = Scene.load("pick_place")
     robot = Robot.load(scene.robot)
     predictor = HumanPredictor.from_dict(learn_human(scene, seed).to_dict())
@@ -69,7 +84,8 @@ def control_loop(rate: float, seconds: float, mode: str = "hybrid", marker_rate:
     period = 1.0 / rate
     n = int(seconds * rate)
     seen = {"reasons": Reason.NONE}
-    with Adapter(robot, scene.load_motions(), predictor, mode, dwell=scene.dwell, threaded=True) as adapter:
+    with Adapter(robot, scene.load_motions(), predictor, mode, dwell=scene.dwell, threaded=True,
+                 worker_cpus=worker_cpus) as adapter:
         for k in range(int(0.5 * rate)):  # warm-up cycles (compiled kernels, caches), not timed
             adapter.step((k + 1) * period, person.observe((k + 1) * period) if k % every == 0 else None)
         t0 = (int(0.5 * rate) + 1) * period
@@ -125,6 +141,9 @@ def run(quick: bool = False) -> Section:
     seconds = 4.0 if quick else 30.0
     _row(sec, "1 kHz", control_loop(1000.0, seconds), True)
     _row(sec, "100 Hz", control_loop(100.0, seconds), True)
+    for rate in (1000.0, 100.0):
+        _row(sec, f"{rate:.0f} Hz, control thread and worker pinned to CPUs of their own",
+             control_loop(rate, seconds, pinned=True), True)
     _row(sec, "1 kHz, sleeping between cycles", control_loop(1000.0, seconds, wait="sleep"), False)
     _row(sec, "1 kHz, garbage collector on", control_loop(1000.0, seconds, collect=True), False)
     probe_seconds = 2.0 if quick else 10.0
