@@ -338,20 +338,23 @@ def pin_to_cpus(cpus) -> frozenset[int]:
     (``Adapter(..., worker_cpus=...)``), is not preempted by the replans nor has its
     caches evicted by them (see BENCHMARKS.md)."""
     wanted = checked_cpus(cpus, "cpus")
-    os.sched_setaffinity(0, wanted)
+    try:
+        os.sched_setaffinity(0, wanted)
+    except OSError as exc:
+        raise InputError(f"cpus {sorted(wanted)}: this process may not run there ({exc.strerror})") from None
     return wanted
 
 
 def checked_cpus(cpus, name: str) -> frozenset[int]:
-    """``cpus`` as a set of CPUs this process may use, or an InputError naming ``name``."""
+    """``cpus`` as a set of this machine's CPU numbers, or an InputError naming ``name``."""
     if not hasattr(os, "sched_setaffinity"):
         raise InputError(f"{name}: pinning to CPUs needs Linux (os.sched_setaffinity)")
     try:
         wanted = frozenset(int(c) for c in cpus)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a set of CPU numbers, got {cpus!r}") from None
-    allowed = os.sched_getaffinity(0)
-    if not wanted or not wanted <= allowed:
-        raise InputError(f"{name} must be a non-empty subset of the CPUs this process may use "
-                         f"{sorted(allowed)}, got {sorted(wanted)}")
+    machine = range(os.cpu_count() or 1)
+    if not wanted or not all(c in machine for c in wanted):
+        raise InputError(f"{name} must be a non-empty set of this machine's CPUs 0-{len(machine) - 1}, "
+                         f"got {sorted(wanted)}")
     return wanted

@@ -243,3 +243,32 @@ def test_a_motion_taught_too_fast_for_the_arm_is_slowed_to_its_limits_and_says_s
             break
     assert adapter.completed == 1 and len(qs) * dt == pytest.approx(1.0 / rate, rel=0.1)
     assert max(limit_ratios(panda, np.array(qs), dt).values()) <= 1.0 + 1e-9
+
+
+@pytest.mark.timeout(300)
+def test_the_worker_runs_on_the_cpus_it_is_given(panda, motions):
+    """``worker_cpus`` pins the replanning process (Linux); the control thread can be
+    pinned apart with ``pin_to_cpus``; bad sets are refused before a worker starts."""
+    import os
+
+    from armadapt.errors import InputError
+    from armadapt.worker import checked_cpus, pin_to_cpus
+
+    allowed = sorted(os.sched_getaffinity(0))
+    with pytest.raises(InputError, match="worker_cpus must be a non-empty set"):
+        aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid", threaded=True,
+                   worker_cpus={(os.cpu_count() or 1) + 1})
+    with pytest.raises(InputError, match="set of CPU numbers"):
+        checked_cpus("all", "cpus")
+    with pytest.raises(InputError, match="non-empty"):
+        checked_cpus(set(), "cpus")
+    mine = {allowed[-1]}
+    with aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid", threaded=True, worker_cpus=mine) as adapter:
+        assert os.sched_getaffinity(adapter._worker.process.pid) == mine
+        cmds = [adapter.step((k + 1) * 0.01, np.array([1.5, 0.0, 0.3])) for k in range(30)]
+        assert_stream_ok(panda, cmds, 0.01)
+    try:
+        assert pin_to_cpus(allowed[:1]) == frozenset(allowed[:1])
+        assert os.sched_getaffinity(0) == set(allowed[:1])
+    finally:
+        pin_to_cpus(allowed)

@@ -200,3 +200,61 @@ def test_the_two_qp_engines_agree(seed):
 def test_qp_engine_is_checked():
     with pytest.raises(aa.ArmadaptError, match="engine"):
         StepQP(np.eye(2), np.ones(2), engine="cplex")
+
+
+def test_windows_no_forecast_step_reaches_keep_the_activation_distance(panda, promp):
+    """A forecast that ends before the motion: the windows after its horizon have no
+    sphere, keep the activation distance whatever the plan, and give no rows; the
+    windows it reaches are checked as before (the same slack as a longer forecast's)."""
+    rate = 1.0 / promp.duration
+    point = panda.tool_position(promp.mean([0.1])[0]) + [0.0, 0.0, -0.12]
+    short = aa.Prediction.static(point, 0.05, horizon=0.6, dt=0.05)
+    check = PathCheck(panda, promp, 0.1, 0.0, short, rate)
+    assert check.empty.any() and not check.empty.all()
+    w = _perturbed(promp, 5)
+    pc = check.clearance(w, jacobian=True)
+    assert np.all(pc.slack[check.empty] == check.activation - check.margin)
+    assert np.all(pc.sphere[check.empty] == -1)
+    reached = ~check.empty
+    assert np.all(pc.slack[reached] <= check.activation - check.margin + 1e-12)
+    assert pc.slack[reached].min() < 0.2  # the sphere is near the path: the reached windows see it
+
+
+@settings(max_examples=50, deadline=None)
+@given(start=st.floats(0.0, 0.999), count=st.integers(2, 400))
+def test_replan_grids_are_linspace(start, count):
+    from armadapt.adapt.path import span
+
+    z = span(start, count)
+    assert z[0] == start and z[-1] == 1.0
+    assert np.allclose(z, np.linspace(start, 1.0, count), rtol=0, atol=1e-14)
+
+
+def test_goal_violations_of_many_plans_are_each_plans_own(panda, promp):
+    goal = promp.mean([1.0])[0]
+    rest = np.abs(promp.mean_velocity([1.0])[0]) + 0.05  # the taught end speed is at rest
+    piece = Goal(promp, goal, demonstrated_tolerance(panda, promp, goal), rest)
+    plans = np.array([_perturbed(promp, s, 0.02 * s) for s in range(8)])
+    many = piece.violations(plans)
+    assert np.allclose(many, [piece.evaluate(w).violation for w in plans], rtol=0, atol=1e-12)
+    assert many[0] == 0.0 and many[-1] > 0.0
+
+
+@pytest.mark.parametrize("phase", [0.0, 0.4, 0.85])
+def test_the_taught_motion_from_here_has_the_least_objective(panda, promp, phase):
+    """``P(mu_w)`` minimises eq. (2) over the plans that continue the executed one and
+    end at the goal: every other such plan (random plans projected onto them) costs at
+    least as much, so ``reducible`` is what any step could still gain."""
+    deformer = SpatialDeformer(panda, promp, clock="modelled")
+    far = aa.Prediction.static([3.0, 3.0, 3.0], 0.05, horizon=1.0)
+    given = _perturbed(promp, 7)
+    prob = deformer.problem(phase, given, far, 1.0 / promp.duration)
+    home = prob.returned()
+    e, target, _ = prob._projector
+    floor = prob.objective(home)
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        other = prob.matched(promp.mu_w + 0.1 * rng.standard_normal(promp.n_weights))
+        assert np.allclose(e @ other, target, atol=1e-9)
+        assert prob.objective(other) >= floor - 1e-9
+    assert prob.reducible(prob.objective(given)) == pytest.approx(max(prob.objective(given) - floor, 0.0))

@@ -322,3 +322,42 @@ def test_returned_plans_keep_the_limits_densely(panda, promp, deformer, free, sp
     assert np.all(q >= panda.lower) and np.all(q <= panda.upper)
     assert np.all(np.abs(qd) <= panda.velocity_limit)
     assert np.abs(q[0] - promp.mean([phase])[0]).max() <= 1e-4 + 1e-6
+
+
+def _evaluation(clearance=0.0, goal=0.0, limits=0.0, objective=1.0):
+    """An Evaluation with the given violations (m, rad), for the plan-comparison rules."""
+    from types import SimpleNamespace
+
+    from armadapt.adapt.problem import Evaluation
+
+    states = {"limits": SimpleNamespace(violation=limits), "continuity": SimpleNamespace(violation=0.0),
+              "goal": SimpleNamespace(violation=goal),
+              "clearance": SimpleNamespace(violation=clearance, inside_now=False, min_clearance=0.1 - clearance)}
+    return Evaluation(np.zeros(3), states, objective)
+
+
+def test_a_plan_that_breaks_the_goal_is_never_the_better_answer():
+    """Plans are compared on the limits, continuity and goal first: a plan that gains
+    clearance by not arriving (0.2 rad off the goal to save 10 cm) is worse, and so is a
+    step to it; among plans that keep them, less violation, then less objective."""
+    from armadapt.adapt.spatial import _accept, _better
+
+    arrives, strays = _evaluation(clearance=0.15), _evaluation(clearance=0.05, goal=0.2)
+    assert not _better(strays, arrives) and _better(arrives, strays)
+    assert not _accept(strays, arrives) and _accept(arrives, strays)
+    assert _better(_evaluation(clearance=0.01), arrives)
+    assert _better(_evaluation(objective=0.5), _evaluation(objective=1.0))
+    assert not _accept(_evaluation(clearance=0.02), _evaluation())  # a safe plan is not given up
+
+
+def test_a_step_the_linearisation_itself_cannot_improve_is_a_stall():
+    from armadapt.adapt.qp import Step
+    from armadapt.adapt.spatial import _stationary
+
+    trust = np.full(3, 0.3)
+    unsafe = _evaluation(clearance=0.02)
+    assert _stationary(unsafe, Step(np.full(3, 0.05), 0.0195, 3), trust)  # inside the box, keeps 97 %
+    assert not _stationary(unsafe, Step(np.full(3, 0.05), 0.01, 3), trust)  # predicts progress
+    assert not _stationary(unsafe, Step(np.full(3, 0.3), 0.0195, 3), trust)  # held back by the box
+    assert not _stationary(_evaluation(), Step(np.zeros(3), 0.0, 3), trust)  # safe
+    assert not _stationary(_evaluation(clearance=0.02, limits=0.05), Step(np.zeros(3), 0.02, 3), trust)

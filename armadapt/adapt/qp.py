@@ -68,6 +68,12 @@ class StepQP:
         self.calls = 0
         self.failures = 0
 
+    def reach(self, trust: np.ndarray) -> np.ndarray:
+        """How far (rad per weight) a step given ``trust`` may really go: twice it when
+        damped (the box is doubled). Rows that a step this long cannot make active may be
+        left out; any other must be in the QP."""
+        return 2.0 * np.asarray(trust) if self.damped else np.asarray(trust)
+
     def solve(self, grad: np.ndarray, rows: list[Rows], trust: np.ndarray, active: np.ndarray,
               tau_max: float, exact: bool = False) -> Step | None:
         """The step for objective gradient ``grad`` (in w), ``rows`` of the pieces, per-weight

@@ -56,6 +56,7 @@ from .starts import candidates, ranked
 
 GOAL_DEFAULT = "demonstrated"
 STALL = 0.05  # an unsafe run that lowers its violation by less than this over three iterations has stalled
+LINEAR_SLACK = 1e-3  # rad or rad/s of limits, continuity or goal violation compared as none
 SAFE_REFUSALS = 2  # refused steps after which a safe plan is kept for this replan
 UNCHANGED = 1e-3  # rad: plans this close on every remaining phase are the same plan (1 mm at 1 m)
 
@@ -296,8 +297,9 @@ class SpatialDeformer:
                and refused < SAFE_REFUSALS):
             clock.iteration_started()
             iterations += 1
-            step = self.qp.solve(prob.objective_gradient(current.weights), prob.rows(current, trust), trust,
-                                 prob.active, current.clearance_violation + 0.05)
+            rows = prob.rows(current, self.qp.reach(trust))
+            step = self.qp.solve(prob.objective_gradient(current.weights), rows, trust, prob.active,
+                                 current.clearance_violation + 0.05)
             clock.charge("qp")
             if step is None:
                 trust *= 0.5
@@ -366,11 +368,17 @@ def _stationary(current: Evaluation, step, trust: np.ndarray) -> bool:
     return inside and step.tau >= (1.0 - STALL) * current.clearance_violation
 
 
+def _linear_excess(ev: Evaluation) -> float:
+    """The linear pieces' violation beyond ``LINEAR_SLACK`` (what the QP's accuracy and
+    the weight-dependent between-sample pads leave over a step: not worth a refusal)."""
+    return max(ev.linear_violation - LINEAR_SLACK, 0.0)
+
+
 def _accept(candidate: Evaluation, current: Evaluation) -> bool:
     """Filter acceptance: the linear pieces first (less of their violation, never more),
     then less violation, or still feasible with a lower objective."""
-    if abs(candidate.linear_violation - current.linear_violation) > 1e-6:
-        return candidate.linear_violation < current.linear_violation
+    if abs(_linear_excess(candidate) - _linear_excess(current)) > 1e-6:
+        return _linear_excess(candidate) < _linear_excess(current)
     if candidate.violation < current.violation - 1e-6:
         return True
     return candidate.feasible and current.feasible and candidate.objective < current.objective
@@ -380,8 +388,8 @@ def _better(a: Evaluation, b: Evaluation) -> bool:
     """``a`` is a better answer than ``b``: it keeps the limits, continuity and goal
     better (a plan that breaks them to gain clearance is no answer: the arm would not
     arrive); as well, less violation, or as safe and cheaper."""
-    if abs(a.linear_violation - b.linear_violation) > 1e-9:
-        return a.linear_violation < b.linear_violation
+    if abs(_linear_excess(a) - _linear_excess(b)) > 1e-9:
+        return _linear_excess(a) < _linear_excess(b)
     if a.violation < b.violation - 1e-9:
         return True
     return a.violation <= b.violation + 1e-9 and a.objective < b.objective

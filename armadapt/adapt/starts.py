@@ -19,7 +19,8 @@ ranked by a cheap estimate of their violation on the windows the executed plan
 violates: the distance of every blocked body at those waypoints to the bounding balls
 of the forecast steps (one ball per step instead of 50 particles: conservative, and
 fifty times cheaper), plus their joint-limit and goal violations; ties go to the lower
-objective.
+objective. Of starts that are the same plan (the previous replan's plan is often the
+executed one) only the best-ranked is kept.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from .problem import DeformationProblem, Evaluation
 
 BUMP = 0.15  # phase: width of a detour bump
 MOST, LEAST = 1.5, 0.05  # rad: largest and smallest detour amplitude
+SAME_START = 1e-3  # rad: starts this close on every weight that still matters are one start
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,4 +119,10 @@ def ranked(prob: DeformationProblem, ev: Evaluation, options: list[tuple[str, np
     e = weights - prob.mu
     objective = np.einsum("ci,ij,cj->c", e, prob.d_matrix, e)
     order = np.lexsort((objective, np.round(score, 3)))
-    return [Start(options[k][0], weights[k], float(score[k]), float(objective[k])) for k in order]
+    live = weights[:, prob.active]
+    same = np.abs(live[:, None, :] - live[None, :, :]).max(axis=2) <= SAME_START  # (C, C)
+    kept: list[int] = []
+    for k in order:  # a start that is the same plan as a better-ranked one adds nothing
+        if not same[k, kept].any():
+            kept.append(int(k))
+    return [Start(options[k][0], weights[k], float(score[k]), float(objective[k])) for k in kept]
