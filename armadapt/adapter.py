@@ -564,11 +564,7 @@ class Adapter:
             else:
                 model = self.predictor.arm
                 shoulder, elbow, wrist, error = arm
-                radii = model.radii(0.0, error)
-                tf = (np.arange(model.n_forearm) + 0.5) / model.n_forearm
-                tu = (np.arange(model.n_upper) + 0.5) / model.n_upper
-                share = np.concatenate([[1.0], 1.0 - 0.5 * tf, 0.5 * (1.0 - tu)])
-                self._person = (model.chain(shoulder, elbow, wrist), radii, share)
+                self._person = (model.chain(shoulder, elbow, wrist), model.radii(0.0, error), model.speed_shares)
         return self._person
 
     def _plan_now(self) -> _PlanNow:

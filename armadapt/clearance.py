@@ -529,47 +529,52 @@ def _point_distance(q, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _capsule_point(rots, origins, j, a, b):  # pragma: no cover - compiled
-    """World end points of a capsule on joint j."""
-    pa, pb = np.empty(3), np.empty(3)
-    for r in range(3):
-        pa[r] = origins[j, r] + rots[j, r, 0] * a[0] + rots[j, r, 1] * a[1] + rots[j, r, 2] * a[2]
-        pb[r] = origins[j, r] + rots[j, r, 0] * b[0] + rots[j, r, 1] * b[1] + rots[j, r, 2] * b[2]
-    return pa, pb
-
-
-@numba.njit(cache=True, nogil=True)
 def _approach(q, dq, step, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint, centres,
               radii, rots, origins, normal):  # pragma: no cover - compiled
     """(distance, approach speed per unit dq, sphere index) of the closest capsule-sphere
-    pair (see CapsuleClearance.approach); ``normal`` gets the unit normal."""
-    fk_one(q, parent, rot, trans, axis, kind, q_index, rots, origins, np.empty((3, 3)), np.empty((3, 3)))
+    pair (see CapsuleClearance.approach); ``normal`` gets the unit normal. Scalar
+    arithmetic only: it runs in every control cycle."""
+    motion, local = np.empty((3, 3)), np.empty((3, 3))
+    fk_one(q, parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
     best, best_p, best_i, best_t = np.inf, -1, -1, 0.0
-    witness = np.zeros(3)
+    wx, wy, wz = 0.0, 0.0, 0.0
     for p in range(prim_r.shape[0]):
-        pa, pb = _capsule_point(rots, origins, prim_joint[p], prim_a[p], prim_b[p])
-        ab = pb - pa
-        denom = ab @ ab
+        j = prim_joint[p]
+        a0, a1, a2, b0, b1, b2 = _placed(rots, origins, j, prim_a[p], prim_b[p])
+        abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
+        denom = abx * abx + aby * aby + abz * abz
         for i in range(centres.shape[0]):
+            cx, cy, cz = centres[i, 0], centres[i, 1], centres[i, 2]
             t = 0.0
             if denom > 1e-24:
-                t = min(max(((centres[i] - pa) @ ab) / denom, 0.0), 1.0)
-            x = pa + t * ab
-            d = np.sqrt(((centres[i] - x) ** 2).sum()) - prim_r[p] - radii[i]
+                t = min(max(((cx - a0) * abx + (cy - a1) * aby + (cz - a2) * abz) / denom, 0.0), 1.0)
+            x0, x1, x2 = a0 + t * abx, a1 + t * aby, a2 + t * abz
+            d = np.sqrt((cx - x0) ** 2 + (cy - x1) ** 2 + (cz - x2) ** 2) - prim_r[p] - radii[i]
             if d < best:
                 best, best_p, best_i, best_t = d, p, i, t
-                witness[:] = x
+                wx, wy, wz = x0, x1, x2
     if best_p < 0:
         normal[:] = 0.0
         return best, 0.0, -1.0
-    gap = centres[best_i] - witness
-    length = np.sqrt((gap ** 2).sum())
-    normal[:] = gap / max(length, 1e-12)
-    fk_one(q + step * dq, parent, rot, trans, axis, kind, q_index, rots, origins, np.empty((3, 3)),
-           np.empty((3, 3)))
-    pa, pb = _capsule_point(rots, origins, prim_joint[best_p], prim_a[best_p], prim_b[best_p])
-    moved = pa + best_t * (pb - pa)
-    return best, ((moved - witness) @ normal) / step, float(best_i)
+    gx, gy, gz = centres[best_i, 0] - wx, centres[best_i, 1] - wy, centres[best_i, 2] - wz
+    length = max(np.sqrt(gx * gx + gy * gy + gz * gz), 1e-12)
+    normal[0], normal[1], normal[2] = gx / length, gy / length, gz / length
+    fk_one(q + step * dq, parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
+    a0, a1, a2, b0, b1, b2 = _placed(rots, origins, prim_joint[best_p], prim_a[best_p], prim_b[best_p])
+    mx, my, mz = a0 + best_t * (b0 - a0), a1 + best_t * (b1 - a1), a2 + best_t * (b2 - a2)
+    speed = ((mx - wx) * normal[0] + (my - wy) * normal[1] + (mz - wz) * normal[2]) / step
+    return best, speed, float(best_i)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _placed(rots, origins, j, a, b):  # pragma: no cover - compiled
+    """World end points of a capsule on joint j, as six floats."""
+    return (origins[j, 0] + rots[j, 0, 0] * a[0] + rots[j, 0, 1] * a[1] + rots[j, 0, 2] * a[2],
+            origins[j, 1] + rots[j, 1, 0] * a[0] + rots[j, 1, 1] * a[1] + rots[j, 1, 2] * a[2],
+            origins[j, 2] + rots[j, 2, 0] * a[0] + rots[j, 2, 1] * a[1] + rots[j, 2, 2] * a[2],
+            origins[j, 0] + rots[j, 0, 0] * b[0] + rots[j, 0, 1] * b[1] + rots[j, 0, 2] * b[2],
+            origins[j, 1] + rots[j, 1, 0] * b[0] + rots[j, 1, 1] * b[1] + rots[j, 1, 2] * b[2],
+            origins[j, 2] + rots[j, 2, 0] * b[0] + rots[j, 2, 1] * b[1] + rots[j, 2, 2] * b[2])
 
 
 @numba.njit(cache=True, nogil=True)

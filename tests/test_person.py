@@ -296,3 +296,19 @@ def test_the_simulated_torso_leans_with_the_shoulder_and_counts_in_the_separatio
     inside = ((tool - [0, 0, 0.2], tool + [0, 0, 0.2], 0.1), (tool + [0, 0, 0.5], 0.05))
     assert _body_separation(panda, panda, q, inside) < 0.0  # a torso around the tool: contact
     assert _body_separation(panda, panda, q, None) == np.inf
+
+
+def test_one_arm_is_computed_as_many_arms_are():
+    """The compiled single-arm elbow (the control cycle's) is the vectorised one, for
+    either side, any swivel and wrists near, far and straight above or below."""
+    rng = np.random.default_rng(4)
+    for model in (ArmModel(), ArmModel(side=-1.0, upper=0.33, forearm=0.25)):
+        for k in range(500):
+            s = rng.uniform(-1, 1, 3)
+            w = s + rng.standard_normal(3) * rng.choice([0.01, 0.3, 1.0])
+            if k % 50 == 0:
+                w = s + np.array([0.0, 0.0, rng.choice([-0.4, 0.4])])
+            swivel = rng.uniform(-1.5, 1.5)
+            assert np.allclose(model.elbow(s, w, swivel), model.elbow(s[None], w[None], swivel)[0], atol=1e-12)
+            rho = model._circle(s[None], w[None])[2][0]
+            assert model.elbow_error(s, w) == pytest.approx(rho * model.swivel_std, abs=1e-12)

@@ -25,14 +25,17 @@ a limb of radius ``r``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ..errors import InputError
 
 DOWN = np.array([0.0, 0.0, -1.0])
+ACROSS = np.array([1.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -74,8 +77,12 @@ class ArmModel:
         """The shoulder (..., 3) once the person leans toward a wrist out of reach."""
         s = np.asarray(shoulder, dtype=float)
         w = np.asarray(wrist, dtype=float)
+        if s.shape == (3,) and w.shape == (3,):  # one arm (the control cycle's): plain floats
+            d = math.dist(s.tolist(), w.tolist())
+            excess = max(d - self.reach * (self.upper + self.forearm), 0.0)
+            return s + (w - s) * (excess / max(d, 1e-9))
         v = w - s
-        d = np.linalg.norm(v, axis=-1, keepdims=True)
+        d = _norm(v)[..., None]
         excess = np.maximum(d - self.reach * (self.upper + self.forearm), 0.0)
         return s + v * (excess / np.maximum(d, 1e-9))
 
@@ -84,6 +91,11 @@ class ArmModel:
         ``swivel`` (rad, broadcast) defaults to the natural one."""
         s = np.asarray(shoulder, dtype=float)
         w = np.asarray(wrist, dtype=float)
+        if s.shape == (3,) and w.shape == (3,) and np.ndim(swivel) == 0:  # one arm: compiled, no array overhead
+            out = np.empty(3)
+            _elbow_one(s, w, self.upper, self.forearm, float(self.swivel if swivel is None else swivel),
+                       float(self.side), out)
+            return out
         u, a, rho = self._circle(s, w)
         n, b = self._frame(u)
         phi = np.asarray(self.swivel if swivel is None else swivel, dtype=float)[..., None]
@@ -100,15 +112,17 @@ class ArmModel:
     def elbow_error(self, shoulder, wrist) -> float:
         """About how far (m, one standard deviation) an estimated elbow may be off: its
         circle's radius times the swivel's spread."""
-        _, _, rho = self._circle(np.asarray(shoulder, dtype=float), np.asarray(wrist, dtype=float))
-        return float(rho) * self.swivel_std
+        d = math.dist(np.asarray(shoulder, dtype=float).tolist(), np.asarray(wrist, dtype=float).tolist())
+        l1, l2 = self.upper, self.forearm
+        d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
+        a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
+        return math.sqrt(max(l1 * l1 - a * a, 0.0)) * self.swivel_std  # the circle's radius (see _circle)
 
     def chain(self, shoulder, elbow, wrist) -> np.ndarray:
         """Sphere centres (..., P, 3): the wrist, then the forearm's and the upper arm's
         pieces' middles (from the wrist toward the shoulder)."""
         s, e, w = (np.asarray(x, dtype=float) for x in (shoulder, elbow, wrist))
-        tf = (np.arange(self.n_forearm) + 0.5) / self.n_forearm
-        tu = (np.arange(self.n_upper) + 0.5) / self.n_upper
+        tf, tu = self._pieces
         fore = w[..., None, :] + tf[:, None] * (e - w)[..., None, :]
         upper = e[..., None, :] + tu[:, None] * (s - e)[..., None, :]
         return np.concatenate([w[..., None, :], fore, upper], axis=-2)
@@ -117,17 +131,38 @@ class ArmModel:
         """(P,) sphere radii: the hand's, then each piece's cover radius grown by
         ``sigmas`` times the elbow's error in proportion to the piece's nearness to the
         elbow (an estimated elbow moves the middle of the arm, not its ends)."""
-        tf = (np.arange(self.n_forearm) + 0.5) / self.n_forearm  # 0 at the wrist, 1 at the elbow
-        tu = 1.0 - (np.arange(self.n_upper) + 0.5) / self.n_upper
+        tf, tu = self._pieces  # tf: 0 at the wrist, 1 at the elbow; 1 - tu: 1 at the elbow
         cover_f = math.hypot(self.forearm_radius, 0.5 * self.forearm / self.n_forearm)
         cover_u = math.hypot(self.upper_radius, 0.5 * self.upper / self.n_upper)
         grow = sigmas * max(float(elbow_error), 0.0)
-        return np.concatenate([[hand_radius], cover_f + grow * tf, cover_u + grow * tu])
+        out = np.empty(self.n_parts)
+        out[0] = hand_radius
+        out[1:1 + len(tf)] = cover_f + grow * tf
+        out[1 + len(tf):] = cover_u + grow * (1.0 - tu)
+        return out
+
+    @functools.cached_property
+    def speed_shares(self) -> np.ndarray:
+        """(P,) the share of the wrist's speed each sphere moves with, the elbow taken to
+        move at half the wrist's speed and the shoulder to stay (a first-order guess for
+        the speed-and-separation monitor)."""
+        tf, tu = self._pieces
+        out = np.concatenate([[1.0], 1.0 - 0.5 * tf, 0.5 * (1.0 - tu)])
+        out.setflags(write=False)
+        return out
+
+    @functools.cached_property
+    def _pieces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the sphere centres sit along the forearm (from the wrist) and the upper
+        arm (from the elbow), as shares of each segment."""
+        tf = (np.arange(self.n_forearm) + 0.5) / self.n_forearm
+        tu = (np.arange(self.n_upper) + 0.5) / self.n_upper
+        return tf, tu
 
     # ------------------------------------------------------------ helpers
     def _circle(self, s, w):
         v = w - s
-        d = np.linalg.norm(v, axis=-1)
+        d = _norm(v)
         l1, l2 = self.upper, self.forearm
         d_eff = np.clip(d, abs(l1 - l2) + 1e-6, l1 + l2 - 1e-6)
         u = v / np.maximum(d, 1e-9)[..., None]
@@ -140,11 +175,10 @@ class ArmModel:
         """``n``: down, off the axis ``u`` (horizontal if the axis is vertical);
         ``b = n x u`` (to the right of an arm reaching forward)."""
         n = DOWN - (u @ DOWN)[..., None] * u
-        norm = np.linalg.norm(n, axis=-1, keepdims=True)
-        fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))
-        n = np.where(norm > 1e-6, n / np.maximum(norm, 1e-12), fallback / np.maximum(
-            np.linalg.norm(fallback, axis=-1, keepdims=True), 1e-12))
-        return n, np.cross(n, u)
+        norm = _norm(n)[..., None]
+        fallback = _cross(u, ACROSS)
+        n = np.where(norm > 1e-6, n / np.maximum(norm, 1e-12), fallback / np.maximum(_norm(fallback)[..., None], 1e-12))
+        return n, _cross(n, u)
 
     # ------------------------------------------------------------------ I/O
     def to_dict(self) -> dict:
@@ -156,3 +190,44 @@ class ArmModel:
         if unknown:
             raise InputError(f"unknown arm model keys {sorted(unknown)}")
         return cls(**doc)
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """``|v|`` over the last axis (np.linalg.norm's overhead dominates for one point: the
+    control cycle computes the person's arm at every motion-capture frame)."""
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis (np.cross's axis handling costs more than the product)."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _elbow_one(s, w, l1, l2, swivel, side, out):  # pragma: no cover - compiled
+    """:meth:`ArmModel.elbow` for one shoulder and wrist (3,), into ``out`` (3,)."""
+    vx, vy, vz = w[0] - s[0], w[1] - s[1], w[2] - s[2]
+    d = math.sqrt(vx * vx + vy * vy + vz * vz)
+    d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
+    scale = 1.0 / max(d, 1e-9)
+    ux, uy, uz = vx * scale, vy * scale, vz * scale
+    a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
+    rho = math.sqrt(max(l1 * l1 - a * a, 0.0))
+    nx, ny, nz = uz * ux, uz * uy, -1.0 + uz * uz  # DOWN - (u . DOWN) u
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if norm > 1e-6:
+        nx, ny, nz = nx / norm, ny / norm, nz / norm
+    else:  # u x (1, 0, 0)
+        nx, ny, nz = 0.0, uz, -uy
+        norm = max(math.sqrt(ny * ny + nz * nz), 1e-12)
+        nx, ny, nz = 0.0, ny / norm, nz / norm
+    bx, by, bz = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux  # n x u
+    c, sn = math.cos(swivel), math.sin(swivel) * side
+    out[0] = s[0] + a * ux + rho * (c * nx + sn * bx)
+    out[1] = s[1] + a * uy + rho * (c * ny + sn * by)
+    out[2] = s[2] + a * uz + rho * (c * nz + sn * bz)
