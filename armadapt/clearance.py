@@ -406,69 +406,80 @@ def _group_bounds(centers, radii, size, centre, radius):  # pragma: no cover - c
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def body_nearest(wa, wb, prim_r, start, stop, bc0, bc1, bc2, body_r, centers, radii, group_centre, group_radius,
-                 group_size, activation, dist, index, keep_c, keep_n):  # pragma: no cover - compiled
+                 group_size, activation, dist, index, keep_c, keep_n, g_bound,
+                 g_order):  # pragma: no cover - compiled
     """The k nearest of ``centers``/``radii`` (S, 3), (S,) to one placed body (capsules
     ``start:stop`` with world end points ``wa``/``wb``, bounding sphere ``bc``/``body_r``),
     merged into the sorted ``dist``/``index`` (k,) with witness points ``keep_c`` and
-    normals ``keep_n`` (k, 3). Groups of ``group_size`` spheres whose bounding balls
-    (``group_centre``/``group_radius``) cannot hold a nearer one are skipped whole."""
+    normals ``keep_n`` (k, 3). Groups of ``group_size`` spheres are visited nearest
+    bounding ball (``group_centre``/``group_radius``) first, so that the k nearest are
+    found early and every group whose ball cannot hold a nearer one is skipped whole
+    (``g_bound``/``g_order``: scratch arrays, one slot per group)."""
     n_sph = centers.shape[0]
     n_keep = dist.shape[0]
-    skip_to = 0
-    for s in range(n_sph):
-        if s % group_size == 0:  # a new group: skip it whole if it cannot matter
-            g = s // group_size
-            gx, gy, gz = group_centre[g, 0], group_centre[g, 1], group_centre[g, 2]
-            bound = np.sqrt((gx - bc0) ** 2 + (gy - bc1) ** 2 + (gz - bc2) ** 2) - body_r - group_radius[g]
-            skip_to = (g + 1) * group_size if bound > activation or bound >= dist[n_keep - 1] else s
-        if s < skip_to:
+    n_live = 0
+    for g in range((n_sph + group_size - 1) // group_size):  # the groups in reach, sorted by bound
+        gx, gy, gz = group_centre[g, 0], group_centre[g, 1], group_centre[g, 2]
+        bound = np.sqrt((gx - bc0) ** 2 + (gy - bc1) ** 2 + (gz - bc2) ** 2) - body_r - group_radius[g]
+        if bound > activation or bound >= dist[n_keep - 1]:
             continue
-        px, py, pz = centers[s, 0], centers[s, 1], centers[s, 2]
-        # skip when the bound ``|p - bc| - body_r - r_s`` exceeds the activation or reaches the
-        # k-th nearest so far; compared squared (no square root for the many skipped spheres)
-        reach = body_r + radii[s]
-        far = min(activation + reach, dist[n_keep - 1] + reach)
-        d2 = (px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2
-        if far < 0.0 or d2 > far * far:
-            continue
-        lower = np.sqrt(d2) - reach
-        if lower > activation or lower >= dist[n_keep - 1]:
-            continue
-        # the nearest of the body's capsules: witness point c on its axis, normal n toward p
-        best = np.inf
-        cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
-        for p in range(start, stop):
-            abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
-            denom = abx * abx + aby * aby + abz * abz
-            t = 0.0
-            if denom > 1e-24:
-                t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
-                t = min(max(t, 0.0), 1.0)
-            qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
-            dx, dy, dz = px - qx, py - qy, pz - qz
-            norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-            d = norm - prim_r[p] - radii[s]
-            if d < best:
-                best = d
-                cx, cy, cz = qx, qy, qz
-                if norm > 1e-12:
-                    nx, ny, nz = dx / norm, dy / norm, dz / norm
-                else:  # centre on the segment: any normal orthogonal to it
-                    nx, ny, nz = _orthogonal(abx, aby, abz)
-        if best >= dist[n_keep - 1]:
-            continue
-        slot = n_keep - 1  # insertion into the sorted keep list
-        while slot > 0 and dist[slot - 1] > best:
-            dist[slot] = dist[slot - 1]
-            index[slot] = index[slot - 1]
-            for r in range(3):
-                keep_c[slot, r] = keep_c[slot - 1, r]
-                keep_n[slot, r] = keep_n[slot - 1, r]
+        slot = n_live
+        while slot > 0 and g_bound[slot - 1] > bound:
+            g_bound[slot], g_order[slot] = g_bound[slot - 1], g_order[slot - 1]
             slot -= 1
-        dist[slot] = best
-        index[slot] = s
-        keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2] = cx, cy, cz
-        keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2] = nx, ny, nz
+        g_bound[slot], g_order[slot] = bound, g
+        n_live += 1
+    for o in range(n_live):
+        if g_bound[o] >= dist[n_keep - 1]:
+            break  # this group and every later one are farther than the k-th nearest
+        g = g_order[o]
+        for s in range(g * group_size, min((g + 1) * group_size, n_sph)):
+            px, py, pz = centers[s, 0], centers[s, 1], centers[s, 2]
+            # skip when the bound ``|p - bc| - body_r - r_s`` exceeds the activation or reaches the
+            # k-th nearest so far; compared squared (no square root for the many skipped spheres)
+            reach = body_r + radii[s]
+            far = min(activation + reach, dist[n_keep - 1] + reach)
+            d2 = (px - bc0) ** 2 + (py - bc1) ** 2 + (pz - bc2) ** 2
+            if far < 0.0 or d2 > far * far:
+                continue
+            lower = np.sqrt(d2) - reach
+            if lower > activation or lower >= dist[n_keep - 1]:
+                continue
+            # the nearest of the body's capsules: witness point c on its axis, normal n toward p
+            best = np.inf
+            cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
+            for p in range(start, stop):
+                abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
+                denom = abx * abx + aby * aby + abz * abz
+                t = 0.0
+                if denom > 1e-24:
+                    t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
+                    t = min(max(t, 0.0), 1.0)
+                qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
+                dx, dy, dz = px - qx, py - qy, pz - qz
+                norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+                d = norm - prim_r[p] - radii[s]
+                if d < best:
+                    best = d
+                    cx, cy, cz = qx, qy, qz
+                    if norm > 1e-12:
+                        nx, ny, nz = dx / norm, dy / norm, dz / norm
+                    else:  # centre on the segment: any normal orthogonal to it
+                        nx, ny, nz = _orthogonal(abx, aby, abz)
+            if best >= dist[n_keep - 1]:
+                continue
+            slot = n_keep - 1  # insertion into the sorted keep list
+            while slot > 0 and dist[slot - 1] > best:
+                dist[slot] = dist[slot - 1]
+                index[slot] = index[slot - 1]
+                for r in range(3):
+                    keep_c[slot, r] = keep_c[slot - 1, r]
+                    keep_n[slot, r] = keep_n[slot - 1, r]
+                slot -= 1
+            dist[slot] = best
+            index[slot] = s
+            keep_c[slot, 0], keep_c[slot, 1], keep_c[slot, 2] = cx, cy, cz
+            keep_n[slot, 0], keep_n[slot, 1], keep_n[slot, 2] = nx, ny, nz
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -484,6 +495,7 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
     wb = np.empty((prim_r.shape[0], 3))
     keep_c = np.empty((n_keep, 3))
     keep_n = np.empty((n_keep, 3))
+    g_bound, g_order = np.empty(group_radius.shape[1]), np.empty(group_radius.shape[1], dtype=np.int64)
     for k in range(n_conf):
         for b in range(n_body):
             if not body_mask[k, b]:
@@ -493,7 +505,7 @@ def capsule_sphere_nearest(rots, origins, prim_a, prim_b, prim_r, body_start, bo
             bc0, bc1, bc2 = place_body(rots[k, j], origins[k, j], prim_a, prim_b, start, stop, body_centre[b], wa, wb)
             body_nearest(wa, wb, prim_r, start, stop, bc0, bc1, bc2, body_radius[b], centers[k], radii[k],
                          group_centre[k], group_radius[k], group_size, activation, dist[k, b], index[k, b],
-                         keep_c, keep_n)
+                         keep_c, keep_n, g_bound, g_order)
             if want_jac:
                 for slot in range(n_keep):
                     if index[k, b, slot] < 0:

@@ -280,6 +280,7 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
     keep_c, keep_n = np.empty((n_keep, 3)), np.empty((n_keep, 3))
     best_c, best_n = np.empty((n_keep, 3)), np.empty((n_keep, 3))
     one, one_index = np.empty(1), np.empty(1, dtype=np.int64)
+    g_bound, g_order = np.empty(g_radius.shape[1]), np.empty(g_radius.shape[1], dtype=np.int64)
     for j in range(n_wp):
         c = stride * j
         lo, hi = max(c - half, 0), min(c + half, n_fine - 1)
@@ -311,7 +312,8 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
             for s in range(n_keep):
                 dist[s], index[s] = np.inf, -1
             body_nearest(ca, cb, prim_r, start, stop, bc0, bc1, bc2, body_radius[b], centers[j], radii[j],
-                         g_centre[j], g_radius[j], g_size, activation, dist, index, keep_c, keep_n)
+                         g_centre[j], g_radius[j], g_size, activation, dist, index, keep_c, keep_n, g_bound,
+                         g_order)
             # spheres beyond ``activation`` were skipped: they are at least that far
             sample, slack, infl = c, min(dist[0], activation) - bound - margin, bound
             for s in range(n_keep):
@@ -352,7 +354,7 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                                                       radii[j, seed])
                         body_nearest(pa[k - lo], pb[k - lo], prim_r, start, stop, pc[k - lo, 0], pc[k - lo, 1],
                                      pc[k - lo, 2], body_radius[b], centers[j], radii[j], g_centre[j], g_radius[j],
-                                     g_size, activation, one, one_index, keep_c, keep_n)
+                                     g_size, activation, one, one_index, keep_c, keep_n, g_bound, g_order)
                     here = min(one[0], activation) - delta - margin
                     if here < slack:
                         sample, slack, infl = k, here, delta
@@ -362,7 +364,7 @@ def _path_kernel(q_fine, parent, rot, trans, axis, kind, q_index, prim_a, prim_b
                         dist[s], index[s] = np.inf, -1
                     body_nearest(pa[i], pb[i], prim_r, start, stop, pc[i, 0], pc[i, 1], pc[i, 2], body_radius[b],
                                  centers[j], radii[j], g_centre[j], g_radius[j], g_size, activation, dist, index,
-                                 keep_c, keep_n)
+                                 keep_c, keep_n, g_bound, g_order)
                     for s in range(n_keep):
                         out_dist[j, b, s], out_sphere[j, b, s] = dist[s], index[s]
                         for r in range(3):
