@@ -55,7 +55,8 @@ from .self_collision import self_pairs
 from .starts import candidates, ranked
 
 GOAL_DEFAULT = "demonstrated"
-STALL = 0.05  # an unsafe run that lowers its violation by less than this over three iterations has stalled
+STALL = 0.05  # an unsafe run that lowers its violation by less than this share ...
+STALL_WINDOW = 2  # ... over this many iterations has stalled
 LINEAR_SLACK = 1e-3  # rad or rad/s of limits, continuity or goal violation compared as none
 SAFE_REFUSALS = 2  # refused steps after which a safe plan is kept for this replan
 UNCHANGED = 1e-3  # rad: plans this close on every remaining phase are the same plan (1 mm at 1 m)
@@ -338,10 +339,10 @@ class SpatialDeformer:
             polished += int(current.feasible and current is candidate)
             refused += int(was_safe and current is not candidate)
             history.append(current.violation)
-            # unsafe and hardly closing in over the last three iterations: a local minimum
+            # unsafe and hardly closing in over the last two iterations: a local minimum
             # of the violation, where another start does better than more iterations
-            stalled = stalled or (not current.feasible and len(history) > 3
-                                  and history[-1] > (1.0 - STALL) * history[-4])
+            stalled = stalled or (not current.feasible and len(history) > STALL_WINDOW
+                                  and history[-1] > (1.0 - STALL) * history[-1 - STALL_WINDOW])
             clock.iteration_done()
             if converged or stalled:
                 break
