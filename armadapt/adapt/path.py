@@ -423,6 +423,12 @@ def _gather_spheres(points, sphere_r, m, lo, hi, centers, radii, g_centre, g_rad
             merged[s, p] = part_r[s, p] - largest <= MERGE_TOLERANCE
     n_window_steps = g_radius.shape[1] // n_parts
     for j in range(centers.shape[0]):
+        if hi[j] <= lo[j]:  # no forecast step reaches this window: every slot unused
+            centers[j, :, :] = FAR
+            radii[j, :] = 0.0
+            g_centre[j, :, :] = FAR
+            g_radius[j, :] = 0.0
+            continue
         for g in range(n_window_steps):
             s = lo[j] + g
             inside = s < hi[j]
