@@ -56,6 +56,7 @@ import logging
 import math
 import time as _time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -63,7 +64,7 @@ import ruckig
 
 from .adapt.ssm import SpeedSeparationMonitor
 from .basis import joint_state_at
-from .errors import InputError
+from .errors import ArmadaptError, InputError
 from .human.kalman import HandFilter
 from .obstacle import ObstacleSet
 from .output import JerkLimitedOutput
@@ -72,6 +73,10 @@ from .replan import Replanner, ReplanRequest, ReplanResult
 from .status import Reason, Status, Word
 from .wire import decode_reply, encode_result
 from .worker import Failure, InlineWorker, ProcessWorker, checked_cpus
+
+if TYPE_CHECKING:
+    from .adapt.temporal import RateSchedule
+    from .prediction import Prediction
 
 log = logging.getLogger(__name__)
 
@@ -191,10 +196,10 @@ class Adapter:
         self.handover_timeout = _number(handover_timeout, "handover_timeout", strict=True)
         self.threaded, self.block_on_handover = bool(threaded), bool(block_on_handover)
         self.replan_times: list[float] = []
-        self._last_prediction = None
+        self._last_prediction: Prediction | None = None
         self.arrivals: list[Arrival] = []
         self.completed = 0
-        self._worker = None
+        self._worker: ProcessWorker | InlineWorker | None = None
         self.obstacles = tuple(ObstacleSet(obstacles).obstacles)  # checked here, before a worker starts
         if mode != "none":
             args = dict(robot=robot, motions=motions, dwells=self.dwells, mode=mode, margin=self.margin,
@@ -222,13 +227,13 @@ class Adapter:
         self.motion, self.phase, self.rate, self.rate_dot = 0, 0.0, 0.0, 0.0
         self.weights = motions[0].mu_w.copy()
         self.goal = motions[0].trajectory(self.weights, [1.0])[0]
-        self.time = None
+        self.time: float | None = None
         self.dwell_until: float | None = None
         self.done = False
         self.last_seen = -math.inf
         self.next_replan = -math.inf
         self.plan_status = "clear"
-        self.schedule = None
+        self.schedule: RateSchedule | None = None
         self._epoch = 0
         self._asked: int | None = None
         self._ask_next = False
@@ -239,8 +244,8 @@ class Adapter:
         self._going_on = False
         self._now: _PlanNow | None = None
         self._closed = False
-        self._person = None
-        self._rest_clearance = None
+        self._person: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._rest_clearance: tuple | None = None
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -309,7 +314,7 @@ class Adapter:
             self.start(t)
         if self._worker is not None:
             self._worker.poll()
-        dt = t - self.time
+        dt = t - self._t
         self.time = t
         if self.done:
             return self._emit(dt, Word.DONE, Reason.NONE)
@@ -351,6 +356,13 @@ class Adapter:
         if math.isfinite(hand[0]) and math.isfinite(hand[1]) and math.isfinite(hand[2]):
             self.last_seen = t
         self._person = None  # the person's spheres now: recomputed on first use
+
+    @property
+    def _t(self) -> float:
+        """The time of the current cycle (s), once started."""
+        if self.time is None:
+            raise ArmadaptError("the adapter has not started: call step or start first")
+        return self.time
 
     def _check_time(self, t) -> float:
         try:
@@ -415,6 +427,8 @@ class Adapter:
     def _watch(self) -> None:
         """Is the worker alive, did its last answer fail, is an answer late? (In the cycle
         after the take-over, with the next request.)"""
+        if self._worker is None:
+            return
         health = self._worker.health(_time.perf_counter(), self.late_after)
         if not health.alive or (health.failed and self._fault is Reason.NONE):
             self._fault = Reason.WORKER_FAILED
@@ -428,12 +442,12 @@ class Adapter:
             return
         self._watch()
         self._request_id += 1
-        period = self.next_replan - self.time  # to the hand-over
+        period = self.next_replan - self._t  # to the hand-over
         a_z, _ = self._phase_limits()
         rate = float(np.clip(desired, self.rate - a_z * period, self.rate + a_z * period))
         request = ReplanRequest(
             self._request_id, self._epoch, self.motion, min(self.phase + 0.5 * (self.rate + rate) * period, 1.0),
-            rate, self.time + period, self._nominal(), self.weights.copy(), self.goal,
+            rate, self._t + period, self._nominal(), self.weights.copy(), self.goal,
             None if isinstance(self._worker, ProcessWorker) else self.predictor.forecast_state(),
             self.horizon, self.forecast_dt, self.n_particles,
             self._worker.observed if isinstance(self._worker, ProcessWorker) else -1)
@@ -449,7 +463,7 @@ class Adapter:
             return
         if result.weights is not None and np.all(np.isfinite(result.weights)):
             self.weights = np.array(result.weights)  # writable, contiguous: what the compiled kernels take
-            self.plan_status = result.status
+            self.plan_status = result.status or self.plan_status
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"
         if result.schedule is not None:
@@ -461,7 +475,7 @@ class Adapter:
         nominal = self._nominal()
         word, reasons, desired = Word.EXECUTING, Reason.NONE, nominal
         if self.schedule is not None:
-            desired = self.schedule.rate_at(self.phase, self.time)
+            desired = self.schedule.rate_at(self.phase, self._t)
             word = _SCHEDULE_WORDS.get(self.schedule.status, Word.EXECUTING)
             if word is Word.STOPPED:
                 desired = 0.0
@@ -481,7 +495,7 @@ class Adapter:
         elif self.plan_status in ("budget", "infeasible"):
             reasons |= Reason.NO_SAFE_DEFORMATION
         if self.mode != "none":
-            if self.time - self.last_seen > self.lost_timeout:
+            if self._t - self.last_seen > self.lost_timeout:
                 reasons |= Reason.HAND_LOST
                 desired = 0.0
             elif self.ssm is not None:
@@ -522,7 +536,7 @@ class Adapter:
         if self._stopped_since is None:
             self._stopped_since = self.time
             return False
-        if self.time - self._stopped_since < self.patience or not filt.initialized or filt.speed > 0.15:
+        if self._t - self._stopped_since < self.patience or not filt.initialized or filt.speed > 0.15:
             return False
         self._going_on = self._rest_of_path_clearance() > 2.0 * self.margin
         return self._going_on
@@ -548,6 +562,8 @@ class Adapter:
         self._separation_now()
         centres, radii, share = self._person_spheres()
         human = -float(self.predictor.filter.velocity @ now.normal) * share[now.sphere]
+        if self.ssm is None or now.separation is None:
+            return math.inf
         return self.ssm.approach_rate_cap(now.separation, human, now.approach, now.a_z, now.j_z, self.margin)
 
     def _person_spheres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -573,7 +589,7 @@ class Adapter:
         if (now is None or now.time != self.time or now.motion != self.motion or now.phase != self.phase
                 or now.weights is not self.weights):
             promp = self.motions[self.motion]
-            now = self._now = _PlanNow(self.time, self.motion, self.phase, self.weights)
+            now = self._now = _PlanNow(self._t, self.motion, self.phase, self.weights)
             now.state, caps = _plan_state(self.weights, promp.n_joints, promp.basis.centers,
                                           float(promp.basis.width), self.phase, self.rate, self._v_lim,
                                           self._a_lim, self._j_lim, self._displacement)
@@ -668,8 +684,17 @@ class _PlanNow:
 
     __slots__ = ("time", "motion", "phase", "weights", "state", "v_cap", "a_z", "j_z", "path_speed",
                  "separation", "approach", "sphere", "normal")
+    state: np.ndarray
+    v_cap: float
+    a_z: float
+    j_z: float
+    path_speed: float
+    separation: float | None
+    approach: float
+    sphere: int
+    normal: np.ndarray
 
-    def __init__(self, time, motion, phase, weights):
+    def __init__(self, time: float, motion: int, phase: float, weights: np.ndarray):
         self.time, self.motion, self.phase, self.weights = time, motion, phase, weights
         self.separation = None
 

@@ -674,7 +674,7 @@ class MeshClearance:
                     d, witness, normal = self._body_sphere(b, c[k, s], r[k, s])
                     dist[k, b, s] = d
                     active[k, b, s] = True
-                    if jacobian:
+                    if jac is not None:
                         jac[k, b, s] = -normal @ self._point_jacobian(joint, witness)
         return TrajectoryClearance(dist, jac, active)
 

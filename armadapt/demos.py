@@ -20,6 +20,7 @@ import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -160,13 +161,13 @@ def _select_joints(q: np.ndarray, names, wanted, path: Path):
     if wanted is None:
         return q, names
     wanted = tuple(wanted)
-    index = {}
+    index: dict[str, int] = {}
     for i, name in enumerate(names):
         index.setdefault(name, i)
     missing = [name for name in wanted if name not in index]
     if missing:
         raise DemoError(f"{path}: joint {missing[0]!r} is missing (the file has {list(names)})")
-    return q[:, [index[name] for name in wanted]], wanted
+    return q[:, np.array([index[name] for name in wanted], dtype=np.intp)], wanted
 
 
 # --------------------------------------------------------------------- readers
@@ -249,7 +250,7 @@ def _read_bag(path: Path, wanted, topic: str | None):
             conns = _joint_state_connections(reader, path, topic)
             stamps, rows, names = [], [], None
             for index, (conn, bag_time, raw) in enumerate(reader.messages(connections=conns)):
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg: Any = reader.deserialize(raw, conn.msgtype)  # sensor_msgs/msg/JointState
                 msg_names = [str(n) for n in msg.name]
                 if len(msg.position) != len(msg_names):
                     raise DemoError(

@@ -27,6 +27,11 @@ class Prediction:
     """
 
     __slots__ = ("t0", "times", "points", "radii", "parts")
+    t0: float
+    times: np.ndarray
+    points: np.ndarray
+    radii: np.ndarray
+    parts: tuple[str, ...]
 
     def __init__(self, t0: float, times, points, radius, parts: tuple[str, ...] | None = None):
         times = np.array(times, dtype=float).reshape(-1)

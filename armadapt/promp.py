@@ -87,6 +87,8 @@ class ProMP:
     duration: float
     demo_weights: np.ndarray | None = None
     source: dict = field(default_factory=dict)
+    _sigma_nddn: np.ndarray = field(init=False, repr=False, compare=False)  # Sigma_w rearranged, see __post_init__
+    _sigma_nn_dd: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         d, n = len(self.joint_names), self.basis.n_basis
@@ -295,7 +297,8 @@ class ProMP:
         if q.shape != (self.n_joints,) or not np.all(np.isfinite(q)):
             raise InputError(f"q must be {self.n_joints} finite numbers, got {np.shape(q)}")
         d, n = self.n_joints, self.n_basis
-        rows, target = [], []
+        rows: list[np.ndarray] = []
+        wanted: list[float] = []
         for k, value in ((0, q), (1, dq)):
             if value is None:
                 continue
@@ -305,8 +308,8 @@ class ProMP:
                 row = np.zeros(d * n)
                 row[j * n:(j + 1) * n] = phi
                 rows.append(row)
-                target.append(value[j])
-        e, target = np.array(rows), np.array(target)
+                wanted.append(float(value[j]))
+        e, target = np.array(rows), np.array(wanted)
         var = np.diag(self.sigma_w)
         gram = (e * var) @ e.T
         lam = np.linalg.solve(gram, target - e @ self.mu_w)
@@ -362,13 +365,13 @@ class ProMP:
         if not (np.isfinite(cov_reg) and cov_reg >= 0):
             raise InputError(f"cov_reg must be a non-negative number, got {cov_reg!r}")
         basis = RBFBasis.uniform(n_basis, width)
-        weights, sq_err, n_samples = [], np.zeros(len(names)), 0
+        rows, sq_err, n_samples = [], np.zeros(len(names)), 0
         for demo in demos:
             w_mat, resid = _ridge_weights(basis, demo, ridge)
-            weights.append(w_mat.T.reshape(-1))
+            rows.append(w_mat.T.reshape(-1))
             sq_err += np.sum(resid * resid, axis=0)
             n_samples += len(resid)
-        weights = np.array(weights)
+        weights = np.array(rows)
         mu = weights.mean(axis=0)
         centred = weights - mu
         sigma = centred.T @ centred / len(weights)
@@ -415,7 +418,7 @@ class ProMP:
             "mu_w": self.mu_w.tolist(),
             "sigma_w": self.sigma_w.tolist(),
             "noise": self.noise.tolist(),
-            "demo_weights": self.demo_weights.tolist(),
+            "demo_weights": np.asarray(self.demo_weights).tolist(),
             "source": self.source,
         }
 

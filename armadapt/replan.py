@@ -61,7 +61,7 @@ class ReplanResult:
     status: str | None
     min_clearance: float
     schedule: RateSchedule | None
-    prediction: Prediction
+    prediction: Prediction | None
     seconds: float
 
 

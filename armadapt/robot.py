@@ -136,7 +136,7 @@ def _srdf_disabled_pairs(path: Path | None) -> set[frozenset[str]] | None:
         raise RobotError(f"{path}: SRDF file not found") from None
     except ET.ParseError as exc:
         raise RobotError(f"{path}: not valid XML ({exc})") from None
-    return {frozenset((e.get("link1"), e.get("link2"))) for e in root.iter("disable_collisions")}
+    return {frozenset((str(e.get("link1")), str(e.get("link2")))) for e in root.iter("disable_collisions")}
 
 
 def _primitive_lists(model, geometry_model) -> dict[str, list]:
@@ -146,6 +146,7 @@ def _primitive_lists(model, geometry_model) -> dict[str, list]:
         return out
     for obj in geometry_model.geometryObjects:
         geom, pose = obj.geometry, obj.placement.homogeneous
+        item: tuple[str, np.ndarray, tuple[float, ...]]
         if isinstance(geom, coal.Capsule):
             item = ("capsule", pose, (geom.radius, 2 * geom.halfLength))
         elif isinstance(geom, coal.Cylinder):
@@ -232,6 +233,7 @@ class Robot:
         self.name = name
         self.model = model
         self.data = model.createData()
+        self._recipe: dict | None = None  # how from_urdf built it (see __reduce__)
         self._full_model, self._locked, self._q_reference = full_model, locked, q_reference
         self._urdf_xml, self._package_dirs = urdf_xml, tuple(str(d) for d in package_dirs)
         self.mesh_geometry = mesh_geometry
@@ -594,7 +596,7 @@ def _bodies(model, geometry_model) -> list[tuple[str, list[int]]]:
     return [(link, groups[link]) for link in sorted(groups, key=lambda n: order[n])]
 
 
-def _per_joint(value, names, key, where) -> np.ndarray:
+def _per_joint(value, names, key, where) -> Mapping:
     if isinstance(value, Mapping):
         unknown = [k for k in value if k not in names]
         if unknown:

@@ -43,7 +43,7 @@ goes on ("escaping").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -87,6 +87,8 @@ class Deceleration:
     m: float
     eps_start: float
     eps_stop: float
+    z_bar_c: float = field(init=False, repr=False)  # constants of the profile (set below)
+    _norm: float = field(init=False, repr=False)
 
     def __post_init__(self):
         # constants of the profile, kept so that evaluating it stays cheap
@@ -187,6 +189,8 @@ class RateSchedule:
             x = profile.m * (profile.z_bar_c - 100.0 * phase)
             share = 1.0 / (1.0 + profile.eps_start * math.exp(-x)) if x > -700.0 else 0.0
             return max(profile.r0 * (share - profile.eps_stop) / profile._norm, 0.0)
+        if self.table is None:
+            return self.max_rate
         zs, rs = self.table
         return float(np.interp(phase, zs, rs, right=self.max_rate))
 

@@ -16,6 +16,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -237,7 +238,8 @@ class HumanPredictor:
         comps = self.goal_tracker.gmm.components
         self._goal_means = self.goal_tracker.gmm.means
         self._spread = np.array([max(math.sqrt(np.trace(c.cov) / 3.0), 0.01) for c in comps])
-        self._forecast_goals = None  # recomputed on the next forecast (goals change only on a departure)
+        # recomputed on the next forecast (goals change only on a departure)
+        self._forecast_goals: tuple[np.ndarray, ...] | None = None
 
     def _goal_snapshot(self) -> tuple:
         """(goals, Cholesky factors, mean dwells, next-goal CDFs) for the forecast; they
@@ -277,8 +279,9 @@ class HumanPredictor:
         if calibrated:
             radius += self.calibration.margin
         par = self.params
-        common = dict(omega=0.0, accel_std=par.accel_std, dwell_sigma=par.dwell_sigma,
-                      velocity_spread=par.velocity_spread, arrive_radius=par.arrive_radius, substeps=par.substeps)
+        common: dict[str, Any] = dict(omega=0.0, accel_std=par.accel_std, dwell_sigma=par.dwell_sigma,
+                                      velocity_spread=par.velocity_spread, arrive_radius=par.arrive_radius,
+                                      substeps=par.substeps)
         shoulder = self.shoulder_now(t0)
         if shoulder is not None:
             swivel, error = self._swivel(t0, shoulder, p0)
