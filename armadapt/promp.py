@@ -437,6 +437,21 @@ class ProMP:
         doc = parse_json(read_text(path, PrompFileError, "ProMP"), path, PrompFileError)
         return cls.from_dict(doc, where=str(path))
 
+    def to_movement_primitives(self):
+        """This ProMP as a ``movement_primitives.promp.ProMP`` (same basis and weight
+        distribution; see :mod:`armadapt.bridges`)."""
+        from .bridges import to_movement_primitives
+
+        return to_movement_primitives(self)
+
+    @classmethod
+    def from_movement_primitives(cls, mp_promp, joint_names, duration: float, noise=1e-6) -> ProMP:
+        """A ProMP from a ``movement_primitives.promp.ProMP`` with the robot's joint names,
+        the motion's duration (s) and observation noise (see :mod:`armadapt.bridges`)."""
+        from .bridges import from_movement_primitives
+
+        return from_movement_primitives(mp_promp, joint_names, duration, noise)
+
     @classmethod
     def from_dict(cls, doc, where: str = "ProMP") -> ProMP:
         """Validate a ProMP document (format, version, shapes, symmetry, definiteness)."""

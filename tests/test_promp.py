@@ -237,3 +237,36 @@ def test_any_corrupted_field_is_a_clear_error(promp3, tmp_path, key, value):
     else:
         assert key == "duration" and isinstance(value, int | float) and value > 0
         assert loaded.duration == value
+
+
+def test_a_promp_goes_to_movement_primitives_and_back_unchanged():
+    """The same basis both ways: movement_primitives' mean and variance trajectories of
+    the converted ProMP are ours (time = phase), and converting back gives our weight
+    distribution; a basis that is not movement_primitives' is refused with the reason."""
+    mp = pytest.importorskip("movement_primitives.promp")
+    from armadapt.basis import RBFBasis
+
+    promp = aa.ProMP.load("scenes/pick_place/F_to_E.promp.json")
+    theirs = promp.to_movement_primitives()
+    assert isinstance(theirs, mp.ProMP)
+    z = np.linspace(0.0, 1.0, 37)
+    assert np.allclose(theirs.mean_trajectory(z), promp.mean(z), atol=1e-12)
+    ours_var = np.array([np.diag(c) for c in promp.mean_cov(z)[1]])  # without the observation noise
+    assert np.allclose(theirs.var_trajectory(z), ours_var, rtol=1e-9, atol=1e-12)
+    back = aa.ProMP.from_movement_primitives(theirs, promp.joint_names, promp.duration, promp.noise)
+    assert np.array_equal(back.mu_w, promp.mu_w) and np.allclose(back.sigma_w, promp.sigma_w, atol=0)
+    assert back.duration == promp.duration and back.joint_names == promp.joint_names
+    assert np.allclose(back.mean(z), promp.mean(z), atol=1e-12)
+    # learnt by movement_primitives itself, read by armadapt
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 1, 50)
+    demos = np.stack([np.column_stack([np.sin(3 * t + a), np.cos(2 * t - a)]) for a in 0.1 * rng.standard_normal(5)])
+    learnt = mp.ProMP(2, 8)
+    learnt.imitate(np.tile(t, (5, 1)), demos)
+    read = aa.ProMP.from_movement_primitives(learnt, ["a", "b"], 2.0)
+    assert np.allclose(read.mean(t), learnt.mean_trajectory(t.copy()), atol=1e-12)
+    with pytest.raises(InputError, match="fixes the basis width"):
+        aa.ProMP(promp.joint_names, RBFBasis.uniform(promp.n_basis, 0.01), promp.mu_w, promp.sigma_w,
+                 promp.noise, promp.duration).to_movement_primitives()
+    with pytest.raises(InputError, match="dimensions"):
+        aa.ProMP.from_movement_primitives(learnt, ["a"], 2.0)
