@@ -2,7 +2,7 @@
 
 The public names are re-exported here and imported on first use (PEP 562), so that
 ``import armadapt`` and ``armadapt --help`` do not pay for Pinocchio, SciPy and the
-compiled kernels; see DESIGN.md for the contract.
+compiled kernels; see docs/architecture.md for the contract.
 """
 
 from __future__ import annotations

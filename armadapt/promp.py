@@ -403,7 +403,7 @@ class ProMP:
 
     # -------------------------------------------------------------------- I/O
     def to_dict(self) -> dict:
-        """The JSON document of the ProMP file format (see DESIGN.md)."""
+        """The JSON document of the ProMP file format (see docs/architecture.md)."""
         return {
             "format": FORMAT_NAME,
             "version": FORMAT_VERSION,

@@ -420,7 +420,7 @@ class Robot:
 
     # --------------------------------------------------------------- clearance
     def clearance(self, q, centers, radii, jacobian: bool = False) -> Clearance:
-        """Signed distances of every body to every sphere at ``q`` (see DESIGN.md)."""
+        """Signed distances of every body to every sphere at ``q`` (see docs/architecture.md)."""
         q = self.check_q(q)
         if q.ndim != 1:
             raise RobotError(f"clearance takes one configuration of shape ({self.nq},); use clearance_batch")

@@ -309,10 +309,6 @@ class TemporalScaler:
         self.status = plan.status
         return plan
 
-    def conflict_phase(self, phase: float, weights, prediction: Prediction) -> float | None:
-        """Start of the first unsafe window of the remaining path, None if it is clear."""
-        return self._check_path(phase, weights, prediction)[0]
-
     def _hand_coming(self, weights, prediction: Prediction, approach: float = 0.05) -> bool:
         """Whether the forecast brings the hand into the margin of the arm held where it
         is, coming at least ``approach`` m closer than it is now (a hand already there
