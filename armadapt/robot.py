@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 
 COLLISION_MODELS = ("capsules", "mesh")
 DEFAULT_ACCELERATION = 10.0  # rad/s^2 when neither URDF nor TOML says (URDF has no field)
+HOME_INSET = 0.05  # of a joint's range: how far inside its limits a default home stays
+HOME_SELF_CLEARANCE = 0.005  # m between the capsules of every self-collision pair at a default home
 # rad/s^3 when neither says: the acceleration limit reached in 50 ms (URDF has no field;
 # a conservative value: the Panda's datasheet allows 2 ms)
 DEFAULT_JERK_RAMP = 0.05  # s
@@ -227,7 +229,7 @@ class Robot:
 
     def __init__(self, *, name, model, full_model, locked, q_reference, mesh_geometry, capsules, body_names,
                  mesh_bodies, limits, home, tool_frame, disabled_pairs, collision, urdf_xml, package_dirs,
-                 enclosure):
+                 enclosure, home_given: bool = True):
         if collision not in COLLISION_MODELS:
             raise RobotError(f"collision must be one of {COLLISION_MODELS}, got {collision!r}")
         self.name = name
@@ -259,7 +261,9 @@ class Robot:
         self.enclosure = tuple(enclosure)
         self.self_pairs = self._self_pairs(disabled_pairs or set())
         if disabled_pairs is None:  # no SRDF: leave out the pairs that touch by construction
-            self.self_pairs = self._without_structural_contacts(self.self_pairs)
+            self.self_pairs = self._without_structural_contacts(self.self_pairs, home_given)
+        if not home_given:
+            self.home = self._free_home(self.home)
         self.displacement_bound = self._displacement_bound()
 
     # ------------------------------------------------------------ construction
@@ -331,7 +335,14 @@ class Robot:
         except Exception as exc:
             raise RobotError(f"{urdf_path}: cannot load collision geometry ({exc})") from None
         geoms = [mesh_full] + ([prim_full] if prim_full is not None else [])
-        model, reduced = pin.buildReducedModel(full, geoms, locked_ids, q_ref)
+        if locked_ids:
+            try:
+                model, reduced = pin.buildReducedModel(full, geoms, locked_ids, q_ref)
+            except ValueError as exc:  # e.g. a joint and a link of the same name (Unitree's Z1)
+                raise RobotError(f"{urdf_path}: Pinocchio cannot lock joints {[full.names[i] for i in locked_ids]} "
+                                 f"({exc}); control them too (joints=...) or rename the duplicate frame") from None
+        else:  # nothing to lock: the model as it is
+            model, reduced = full, geoms
         mesh_geom = reduced[0]
         prim_geom = reduced[1] if prim_full is not None else None
         mesh_bodies = _bodies(model, mesh_geom)
@@ -351,7 +362,7 @@ class Robot:
             name=name or urdf_path.stem, model=model, full_model=full, locked=locked_ids, q_reference=q_ref,
             mesh_geometry=mesh_geom, capsules=caps, body_names=body_names, mesh_bodies=mesh_bodies, limits=lim,
             home=home_q, tool_frame=frame, disabled_pairs=disabled, collision=collision, urdf_xml=xml,
-            package_dirs=dirs, enclosure=enclosure,
+            package_dirs=dirs, enclosure=enclosure, home_given=home is not None,
         )
         log.info("%s: %d joints, %d bodies, %d self-collision pairs, tool frame %s", robot.name, robot.nq,
                  len(body_names), len(robot.self_pairs), frame)
@@ -492,21 +503,75 @@ class Robot:
                                                        req, res))
         return out
 
-    def _without_structural_contacts(self, pairs, samples: int = 60) -> tuple[tuple[int, int], ...]:
-        """``pairs`` without those whose capsules touch at the home pose or in most of
-        ``samples`` random poses (seeded): without an SRDF, these are pairs that overlap
-        by construction (a link's capsule reaching into its neighbour's), as MoveIt's
-        setup assistant disables "default" and "always" colliding pairs."""
+    def _without_structural_contacts(self, pairs, home_given: bool = True,
+                                     samples: int = 60) -> tuple[tuple[int, int], ...]:
+        """``pairs`` without those whose capsules touch at the home pose (when the robot's
+        description gives one) or in most of ``samples`` random poses (seeded): without an
+        SRDF, these are pairs that overlap by construction (a link's capsule reaching into
+        its neighbour's), as MoveIt's setup assistant disables "default" and "always"
+        colliding pairs."""
         if not pairs:
             return pairs
         rng = np.random.default_rng(0)
         lo, hi = np.maximum(self.lower, -np.pi), np.minimum(self.upper, np.pi)
-        touching = self._pair_distances(self.home, pairs) < 0.0
+        touching = self._pair_distances(self.home, pairs) < 0.0 if home_given else np.zeros(len(pairs), bool)
         hits = np.zeros(len(pairs))
         for _ in range(samples):
             hits += self._pair_distances(rng.uniform(lo, hi), pairs) < 0.0
         keep = ~touching & (hits < 0.5 * samples)
         return tuple(p for p, k in zip(pairs, keep, strict=True) if k)
+
+    def _free_home(self, start: np.ndarray, iterations: int = 60) -> np.ndarray:
+        """The default home: ``start`` (the model's neutral pose moved inside the limits)
+        if every self-collision pair keeps ``HOME_SELF_CLEARANCE`` there; else the pose
+        a coordinate search reaches from it (each step moves the one joint, by 0.2 rad
+        halving to 3 mrad, that most raises the smallest pair distance). Where none is
+        found the neutral pose stays and a warning says which pair collides (give
+        ``home``)."""
+        pairs = self.self_pairs
+        if not pairs:
+            return start
+        def worst(q):
+            dist = self._pair_distances(q, pairs)
+            k = int(np.argmin(dist))
+            return float(dist[k]), pairs[k]
+        q, (d, pair) = start.copy(), worst(start)
+        lo, hi = _inner_limits(self.lower, self.upper)
+        step = 0.2
+        for _ in range(iterations):
+            if d >= HOME_SELF_CLEARANCE:
+                if not np.array_equal(q, start):
+                    log.info("%s: the neutral pose collides with itself; default home %s", self.name,
+                             np.round(q, 3).tolist())
+                return q
+            moving = self._joints_between(*pair)  # the joints that move the closest pair apart
+            trials = [np.clip(q + sign * step * np.eye(self.nq)[i], lo, hi) for i in moving for sign in (1, -1)]
+            if not trials:
+                break
+            results = [worst(c) for c in trials]
+            k = int(np.argmax([r[0] for r in results]))
+            if results[k][0] <= d + 1e-6:
+                step *= 0.5
+                if step < 3e-3:
+                    break
+                continue
+            q, (d, pair) = trials[k], results[k]
+        distance, pair = self.self_clearance(start)
+        log.warning("%s: no self-collision-free default home found near the neutral pose (%s %.1f cm into each "
+                    "other there); give home=... (or 'home' in the robot file)", self.name, pair, -distance * 100)
+        return start
+
+    def _joints_between(self, body_a: int, body_b: int) -> list[int]:
+        """Columns of the joints that move body ``a`` relative to body ``b`` (those above
+        either body but not above both)."""
+        def above(body):
+            out, j = set(), int(self.capsule_clearance.body_joint[body])
+            while j > 0:
+                out.add(j)
+                j = int(self.chain.parent[j])
+            return out
+        a, b = above(body_a), above(body_b)
+        return sorted(int(self.chain.q_index[j]) for j in a ^ b if self.chain.q_index[j] >= 0)
 
     def _displacement_bound(self) -> np.ndarray:
         """(n_bodies, nq) lever arms ``rho``: any point of body b moves at most
@@ -637,9 +702,17 @@ def _limits(model, overrides, where) -> dict:
     return lim
 
 
+def _inner_limits(lower, upper) -> tuple[np.ndarray, np.ndarray]:
+    """Limits moved inward by ``HOME_INSET`` of each bounded joint's range (a default
+    home should not sit on a limit); unbounded joints stay unbounded."""
+    lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    inset = np.where(np.isfinite(upper - lower), HOME_INSET * (upper - lower), 0.0)
+    return lower + inset, upper - inset
+
+
 def _home(model, home, lim, where) -> np.ndarray:
-    if home is None:
-        return np.clip(pin.neutral(model), lim["lower"], lim["upper"])
+    if home is None:  # the neutral pose, inside the limits (Robot checks its self-collision)
+        return np.clip(pin.neutral(model), *_inner_limits(lim["lower"], lim["upper"]))
     q = np.asarray(home, dtype=float)
     if q.shape != (model.nq,):
         raise RobotError(f"{where}: home needs {model.nq} values, got {q.shape}")

@@ -185,3 +185,40 @@ def test_the_default_tool_frame_is_on_the_controlled_chain(urdf, joints):
     frame = robot.model.frames[robot.model.getFrameId(robot.tool_frame)]
     assert frame.parentJoint == robot.model.njoints - 1
     assert "sonar" not in robot.tool_frame
+
+
+ERD = "package://example-robot-data/robots/"
+
+
+@pytest.mark.parametrize("urdf", [ERD + "kinova_description/robots/kinova.urdf",
+                                  ERD + "ur_description/urdf/ur10_robot.urdf",
+                                  ERD + "z1_description/urdf/z1.urdf", ERD + "so_arm_description/urdf/so101.urdf"])
+def test_the_default_home_is_inside_the_limits_and_free_of_self_collision(urdf):
+    """Arms loaded from their URDF alone (no home given): the default home keeps 5 % of
+    each bounded joint's range from its limits and 5 mm between every self-collision
+    pair (checked with Coal). Z1, whose gripper joint and link share a name, loads."""
+    from armadapt.robot import HOME_INSET, HOME_SELF_CLEARANCE
+
+    robot = aa.Robot.from_urdf(urdf)
+    span = robot.upper - robot.lower
+    bounded = np.isfinite(span)
+    assert np.all(robot.home[bounded] >= robot.lower[bounded] + HOME_INSET * span[bounded] - 1e-12)
+    assert np.all(robot.home[bounded] <= robot.upper[bounded] - HOME_INSET * span[bounded] + 1e-12)
+    assert robot.self_clearance(robot.home)[0] >= HOME_SELF_CLEARANCE
+
+
+def test_a_colliding_neutral_pose_is_searched_away_from(panda, caplog):
+    """From a pose that folds the panda into itself, the coordinate search reaches a
+    pose that keeps every pair apart, near the start; a robot whose pairs cannot be
+    separated keeps its start (and logs why)."""
+    from armadapt.robot import HOME_SELF_CLEARANCE
+
+    folded = np.clip(np.array([0.0, 1.5, 0.0, -0.3, 0.0, 0.2, 0.0]), panda.lower, panda.upper)
+    assert panda.self_clearance(folded)[0] < 0.0
+    home = panda._free_home(folded)
+    assert panda.self_clearance(home)[0] >= HOME_SELF_CLEARANCE
+    assert np.abs(home - folded).max() < 1.5  # near the start, not a random pose
+    with caplog.at_level("WARNING", logger="armadapt.robot"):
+        baxter = aa.Robot.from_urdf(ERD + "baxter_description/urdf/baxter.urdf")  # fingers that touch when closed
+    assert "no self-collision-free default home" in caplog.text and "give home=" in caplog.text
+    assert baxter.self_clearance(baxter.home)[0] < 0.0
