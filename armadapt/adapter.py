@@ -213,6 +213,7 @@ class Adapter:
                                              cpus=cpus)
             else:
                 self._worker = InlineWorker(lambda: Replanner(**args))
+                self._worker.replanner.warm_up()  # the first replan should not compile the kernels
         inline = self._worker.replanner if isinstance(self._worker, InlineWorker) else None
         self.deformers = inline.deformers if inline is not None else None  # the inline replanner's (None threaded)
         self.output = JerkLimitedOutput(robot, motions[0].mean([0.0])[0])

@@ -84,20 +84,31 @@ class Replanner:
         self._epoch = -1
 
     def warm_up(self) -> None:
-        """One replan of the first motion against a person far away, then forget it: the
-        compiled kernels (link clearance, obstacles, self-collision, the scaler's check)
-        are loaded before the first real request instead of during it. Leaves no state:
-        the deformer's previous plan and the scaler's profile are reset."""
+        """Replans of the first motion against a person far away and one on its path,
+        then forget them: the compiled kernels (forecast, link clearance, obstacles,
+        self-collision, rows, starts, the scaler's check) are compiled or loaded before
+        the first real request instead of during it. Leaves no state: the deformer's
+        previous plan and the scaler's profile are reset."""
         far = Prediction.static([1e3, 1e3, 1e3], 0.05, 0.0, 1.0)
+        _warm_forecast()
         if self.deformers is not None:
             deformer = self.deformers[0]
-            promp = deformer.promp
-            deformer.solve(0.0, promp.mu_w, far, 1.0 / promp.duration)
-            deformer.previous = None
+            promp, clock = deformer.promp, deformer.clock
+            near = Prediction.static(deformer.robot.tool_position(promp.mean([0.5])[0]), 0.05, 0.0, promp.duration)
+            deformer.clock = "modelled"  # the same work however long the compiling takes
+            try:
+                for person in (far, near):  # a clear plan, then one to deform (rows, QP, starts)
+                    deformer.solve(0.0, promp.mu_w, person, 1.0 / promp.duration)
+                    deformer.previous = None
+            finally:
+                deformer.clock = clock
         if self.scalers is not None:
             scaler = self.scalers[0]
-            scaler.update(0.0, scaler.promp.mu_w, far)
-            scaler.reset()
+            promp = scaler.promp
+            near = Prediction.static(scaler.robot.tool_position(promp.mean([0.5])[0]), 0.05, 0.0, promp.duration)
+            for person in (far, near):
+                scaler.update(0.0, promp.mu_w, person)
+                scaler.reset()
 
     def run(self, req: ReplanRequest) -> ReplanResult:
         start = time.perf_counter()
@@ -120,3 +131,17 @@ class Replanner:
                   status or "scaled", 1e3 * (time.perf_counter() - start))
         return ReplanResult(req.id, req.motion, weights, status, clearance, schedule, pred,
                             time.perf_counter() - start)
+
+
+def _warm_forecast() -> None:
+    """One small forecast of a person with two learned goals, thrown away: loads the
+    forecast's compiled kernels (filter, belief, particles)."""
+    from .human.predictor import HumanPredictor
+
+    person = HumanPredictor()
+    for k, point in enumerate(([0.5, 0.3, 0.2], [0.5, -0.3, 0.2], [0.5, 0.3, 0.2])):
+        for j in range(40):  # rest at each goal, then move on
+            person.observe(k * 2.0 + j * 0.01, np.asarray(point, dtype=float))
+        for j in range(40):
+            person.observe(k * 2.0 + 0.4 + j * 0.01, np.asarray(point, dtype=float) + [0.0, 0.0, 0.005 * j])
+    forecast(person.forecast_state(), 0.5, 0.05, 4, np.random.default_rng(0))

@@ -152,7 +152,9 @@ class PathCheck:
         self.radii = np.empty((n_wp, steps * n_parts * m))
         centre, radius = np.empty((n_wp, steps * n_parts, 3)), np.empty((n_wp, steps * n_parts))
         # part-major per step: the particles of one sphere of the arm lie together
-        points = np.ascontiguousarray(pred.points.transpose(0, 2, 1, 3).reshape(pred.n_steps, n_parts * m, 3))
+        # a fresh writable array: numba compiles a read-only argument as another type (a
+        # Prediction's arrays are read-only, a reshape may or may not copy them)
+        points = np.array(pred.points.transpose(0, 2, 1, 3).reshape(pred.n_steps, n_parts * m, 3), order="C")
         _gather_spheres(points, np.repeat(pred.radii, m), m, lo.astype(np.int64), hi.astype(np.int64),
                         self.centers, self.radii, centre, radius)
         # the spheres of a window come as one group of particles per forecast step and sphere of the arm

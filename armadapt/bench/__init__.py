@@ -12,7 +12,7 @@ import importlib
 import os
 import platform
 
-SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "loop", "replay", "study")
+SECTIONS = ("promp", "clearance", "human", "spatial", "temporal", "loop", "replay", "study", "cli")
 
 
 def machine() -> str:
