@@ -256,7 +256,9 @@ class Adapter:
         now = _plan_state(self.weights, promp.n_joints, promp.basis.centers, float(promp.basis.width), 0.5, 0.1,
                           self._v_lim, self._a_lim, self._j_lim, self._displacement)
         self.robot.capsule_clearance.approach(now[0][0], now[0][1], np.zeros((1, 3)), np.zeros(1))
-        HandFilter().update(0.0, np.zeros(3))
+        warm = HandFilter()  # its first sample starts it, the second runs the filter's step
+        warm.update(0.0, np.zeros(3))
+        warm.update(0.01, np.zeros(3))
         if isinstance(self._worker, ProcessWorker):
             decode_reply(encode_result(ReplanResult(0, 0, self.weights, "clear", 0.0, None, None, 0.0)))
 

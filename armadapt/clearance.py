@@ -244,10 +244,12 @@ class CapsuleClearance:
         rots = np.empty((ch.n_joints, 3, 3))
         origins = np.empty((ch.n_joints, 3))
         normal = np.empty(3)
-        out = _approach(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(dq, dtype=float), float(step),
+        # fresh writable copies (a few numbers): numba compiles read-only arrays as another
+        # type, and a compile or cache load in the control cycle is what must not happen
+        out = _approach(np.array(q, dtype=float), np.array(dq, dtype=float), float(step),
                         ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index, self.prim_a, self.prim_b,
-                        self.prim_r, self.prim_joint, np.ascontiguousarray(centres, dtype=float),
-                        np.ascontiguousarray(radii, dtype=float), rots, origins, normal)
+                        self.prim_r, self.prim_joint, np.array(centres, dtype=float, order="C"),
+                        np.array(radii, dtype=float), rots, origins, normal)
         return float(out[0]), float(out[1]), int(out[2]), normal
 
     def world_segments(self, q) -> tuple[np.ndarray, np.ndarray]:

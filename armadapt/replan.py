@@ -134,10 +134,14 @@ class Replanner:
 
 
 def _warm_forecast() -> None:
-    """One small forecast of a person with two learned goals, thrown away: loads the
-    forecast's compiled kernels (filter, belief, particles)."""
+    """Small forecasts of a person seen once (no goals yet) and of one with two learned
+    goals, thrown away: loads the compiled kernels of both (filter, belief, particles;
+    numba compiles each argument type, and a person without goals passes other arrays)."""
     from .human.predictor import HumanPredictor
 
+    newcomer = HumanPredictor()
+    newcomer.observe(0.0, np.array([0.5, 0.0, 0.2]))
+    forecast(newcomer.forecast_state(), 0.5, 0.05, 4, np.random.default_rng(0))
     person = HumanPredictor()
     for k, point in enumerate(([0.5, 0.3, 0.2], [0.5, -0.3, 0.2], [0.5, 0.3, 0.2])):
         for j in range(40):  # rest at each goal, then move on
