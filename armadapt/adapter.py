@@ -259,6 +259,9 @@ class Adapter:
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
         warm.update(0.0, np.zeros(3))
         warm.update(0.01, np.zeros(3))
+        arm = self.predictor.arm  # the person's arm at a marker frame (compiled single-arm elbow)
+        shoulder, wrist = np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 0.8])
+        arm.elbow(arm.shoulder_for(shoulder, wrist), wrist, arm.swivel)
         if isinstance(self._worker, ProcessWorker):
             decode_reply(encode_result(ReplanResult(0, 0, self.weights, "clear", 0.0, None, None, 0.0)))
 

@@ -215,7 +215,8 @@ class CapsuleClearance:
         ch = self.chain
         capsule_sphere_nearest(
             rots, origins, self.prim_a, self.prim_b, self.prim_r, self.body_start, self.body_joint,
-            self.body_centre, self.body_radius, c, r, groups.centre, groups.radius, groups.size,
+            self.body_centre, self.body_radius, _writable(c), _writable(r), _writable(groups.centre),
+            _writable(groups.radius), groups.size,
             np.ascontiguousarray(bodies, dtype=np.bool_), float(activation), jacobian,
             ch.parent, ch.axis, ch.kind, ch.q_index, dist, index, jac,
         )
@@ -383,6 +384,12 @@ class SphereGroups:
         """The groups of configurations ``index`` (e.g. repeated for finer samples)."""
         return SphereGroups(self.size, np.ascontiguousarray(self.centre[index]),
                             np.ascontiguousarray(self.radius[index]))
+
+
+def _writable(a) -> np.ndarray:
+    """``a`` as a writable C-ordered float array (copied only if it is not one): numba
+    compiles a read-only argument as another type, and a Prediction's arrays are read-only."""
+    return np.require(a, np.float64, ["C", "W"])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -145,3 +145,23 @@ def test_bad_steps(panda, motions):
         aa.Adapter(panda, motions, aa.HumanPredictor(), "dancing")
     with pytest.raises(aa.ArmadaptError):
         aa.Adapter(panda, motions, aa.HumanPredictor(), "none", dwell=[1.0])
+
+
+def test_no_kernel_is_compiled_after_the_adapter_is_built(panda, motions):
+    """Everything the control cycle and the inline replanner run is compiled (or loaded)
+    while the Adapter is built: a moving hand with a shoulder marker for 3 s, replans
+    deforming and slowing, adds no new specialisation to any numba kernel (a read-only
+    array is another type to numba; one compiled inside step stalled it for seconds)."""
+    import gc
+
+    from numba.core.registry import CPUDispatcher
+
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid")
+    kernels = [o for o in gc.get_objects() if isinstance(o, CPUDispatcher)]
+    before = {id(k): len(k.overloads) for k in kernels}
+    for k in range(300):
+        hand = np.array([0.5, 0.15 * np.sin(k / 30.0), 0.35])
+        adapter.step((k + 1) * 0.01, hand, shoulder=np.array([0.9, 0.3, 0.6]))
+    adapter.close()
+    grew = [k.py_func.__qualname__ for k in kernels if len(k.overloads) > before[id(k)]]
+    assert grew == []

@@ -143,7 +143,7 @@ def run(quick: bool = False) -> Section:
     _row(sec, "100 Hz", control_loop(100.0, seconds), True)
     for rate in (1000.0, 100.0):
         _row(sec, f"{rate:.0f} Hz, control thread and worker pinned to CPUs of their own",
-             control_loop(rate, seconds, pinned=True), True)
+             control_loop(rate, seconds, pinned=True), False)
     _row(sec, "1 kHz, sleeping between cycles", control_loop(1000.0, seconds, wait="sleep"), False)
     _row(sec, "1 kHz, garbage collector on", control_loop(1000.0, seconds, collect=True), False)
     probe_seconds = 2.0 if quick else 10.0
