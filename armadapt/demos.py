@@ -38,6 +38,11 @@ class Demo:
     q: np.ndarray
     joint_names: tuple[str, ...]
     source: str = "<memory>"
+    labels: tuple[str, ...] | None = None  # where each sample is in its file ("line 7"), for messages
+
+    def where(self, i: int) -> str:
+        """Where sample ``i`` is, as its file says it: "line 7" in a CSV, else "sample 5"."""
+        return self.labels[i] if self.labels is not None else f"sample {i}"
 
     def __post_init__(self):
         t = np.array(self.t, dtype=float).reshape(-1)
@@ -47,7 +52,9 @@ class Demo:
         names = tuple(self.joint_names)
         if q.shape != (len(t), len(names)):
             raise DemoError(f"{self.source}: q has shape {q.shape}, expected ({len(t)}, {len(names)})")
-        _check_samples(t, q, names, self.source, lambda i: f"sample {i}")
+        if self.labels is not None and len(self.labels) != len(t):
+            raise DemoError(f"{self.source}: {len(self.labels)} sample labels for {len(t)} samples")
+        _check_samples(t, q, names, self.source, lambda i: f"sample {i}" if self.labels is None else self.labels[i])
         t.setflags(write=False)
         q.setflags(write=False)
         object.__setattr__(self, "t", t)
@@ -112,7 +119,7 @@ def read_demo(path: str | Path, joint_names: Sequence[str] | None = None, topic:
         raise DemoError(f"{path}: unknown demonstration format {suffix!r} (use .csv, .npz, .bag or a ROS 2 bag)")
     q, names = _select_joints(q, names, joint_names, path)
     _check_samples(t, q, names, str(path), row_name)
-    return Demo(t, q, names, str(path))
+    return Demo(t, q, names, str(path), tuple(row_name(i) for i in range(len(t))))
 
 
 def check_limits(demo: Demo, robot) -> None:
@@ -127,7 +134,7 @@ def check_limits(demo: Demo, robot) -> None:
         if len(bad):
             i = int(bad[0])
             raise DemoError(
-                f"{demo.source}: sample {i} (time {demo.t[i]:.6g} s): joint {name!r} = {col[i]:.6g} "
+                f"{demo.source}: {demo.where(i)} (time {demo.t[i]:.6g} s): joint {name!r} = {col[i]:.6g} "
                 f"is outside its limits [{lo:.6g}, {hi:.6g}]"
             )
 
@@ -173,7 +180,7 @@ def _select_joints(q: np.ndarray, names, wanted, path: Path):
 # --------------------------------------------------------------------- readers
 def _read_csv(path: Path):
     try:
-        with open(path, newline="", encoding="utf-8") as handle:
+        with open(path, newline="", encoding="utf-8-sig") as handle:  # a byte-order mark is not the header
             rows = list(csv.reader(handle))
     except UnicodeDecodeError:
         raise DemoError(f"{path}: not a text CSV file") from None
@@ -198,6 +205,8 @@ def _read_csv(path: Path):
         parsed = []
         for col, cell in enumerate(row):
             try:
+                if "_" in cell:  # Python reads "1_0" as 10; a CSV number has no digit separators
+                    raise ValueError(cell)
                 value = float(cell)
             except ValueError:
                 what = "time" if col == 0 else f"joint {header[col]!r}"

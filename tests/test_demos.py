@@ -4,6 +4,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import armadapt as aa
+from armadapt.demos import check_limits
 from armadapt.errors import DemoError
 
 NAMES = ["a", "b", "c"]
@@ -162,3 +163,37 @@ def test_broken_csvs_give_demo_errors_or_valid_demos(tmp_path, rows, header):
         assert str(path) in str(exc)
     else:
         assert np.all(np.diff(demo.t) > 0) and np.all(np.isfinite(demo.q)) and len(demo.t) >= 2
+
+
+def test_a_csv_with_a_byte_order_mark_reads_like_one_without(tmp_path):
+    t, q = sample_data()
+    plain = write_csv(tmp_path / "plain.csv", t, q)
+    marked = tmp_path / "marked.csv"
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())  # what Excel writes as "CSV UTF-8"
+    a, b = aa.load_demos([plain])[0], aa.load_demos([marked])[0]
+    assert a.joint_names == b.joint_names and np.array_equal(a.q, b.q) and np.array_equal(a.t, b.t)
+
+
+def test_digit_separators_are_not_numbers_in_a_csv(tmp_path):
+    path = tmp_path / "sep.csv"
+    path.write_text("time,a,b,c\n0.0,0.1,0.2,0.3\n0.1,1_0,0.2,0.3\n")
+    with pytest.raises(DemoError, match=r"line 3: joint 'a': '1_0' is not a number"):
+        aa.load_demos([path])
+
+
+def test_a_limit_error_names_the_line_of_the_file(tmp_path):
+    """The README promises file lines: a CSV sample outside the limits is named by its
+    line (blank lines and the header counted), other sources by their sample index."""
+    t, q = sample_data()
+    q[:, 2] = np.clip(q[:, 2], -1.0, 0.4)
+    q[7, 2] = 0.9  # sample 7; with a blank line after the header it is on line 10
+    path = write_csv(tmp_path / "d.csv", t, q)
+    text = path.read_text().split("\n")
+    path.write_text("\n".join([text[0], ""] + text[1:]))
+    with pytest.raises(DemoError, match=r"d\.csv: line 10 \(time .* joint 'c' = 0\.9 is outside"):
+        aa.load_demos([path], robot=_Limits())
+    demo = aa.Demo(t, q, ("a", "b", "c"))
+    with pytest.raises(DemoError, match=r"sample 7 \(time"):
+        check_limits(demo, _Limits())
+    with pytest.raises(DemoError, match="3 sample labels for 20 samples"):
+        aa.Demo(t, q, ("a", "b", "c"), labels=("x", "y", "z"))
