@@ -187,3 +187,54 @@ def test_a_promp_file_with_the_wrong_basis_or_version_type_is_refused(tmp_path, 
     path.write_text(json.dumps(doc))
     with pytest.raises(ArmadaptError, match=message):
         aa.ProMP.load(path)
+
+
+_WORDS = st.text(alphabet="abcxyz_-.0123456789/", min_size=1, max_size=12)
+_VALUES = st.one_of(_WORDS, st.integers(-5, 10).map(str), st.floats(allow_nan=True, allow_infinity=True).map(str),
+                    st.sampled_from(["", "-1", "0", "nan", "inf", "1e309", "1_0", "--", "-o"]))
+
+
+@st.composite
+def _bad_command_lines(draw, where: Path):
+    """Argument lists of every command that must fail (a missing input, a bad option),
+    with generated values for the options."""
+    missing = str(where / ("missing-" + draw(_WORDS).replace("/", "_")))
+    out = str(where / "out" / draw(st.sampled_from(["x.promp.json", "r.npz", "p.html", ""])))
+    opt = draw(_VALUES)
+    command = draw(st.sampled_from(["teach", "simulate", "play", "study", "scenes", "bench", "nope"]))
+    if command == "teach":
+        return ["teach", missing, "--robot", draw(st.sampled_from(["panda", "robby", opt])), "-o", out,
+                *draw(st.sampled_from([[], ["--n-basis", opt], ["--ridge", opt], ["--plot", out]]))]
+    if command == "simulate":
+        return ["simulate", missing, "--mode", draw(st.sampled_from(["spatial", "hybrid", opt])), "--seed",
+                draw(st.sampled_from(["0", opt])), "-o", out]
+    if command == "play":
+        return ["play", missing, *draw(st.sampled_from([[], ["--speed", opt], ["--stride", opt], ["--html", out],
+                                                          ["--at", opt]]))]
+    if command == "study":
+        return ["study", missing, *draw(st.sampled_from([["--seeds", opt], ["--modes", opt], ["--param", opt],
+                                                          ["--workers", opt], []])), "-o", out]
+    if command == "scenes":
+        return ["scenes", "copy", "missing-" + draw(_WORDS).replace("/", "_"), "-o", out]
+    if command == "bench":
+        return ["bench", "nope-" + draw(_WORDS), *draw(st.sampled_from([[], ["--quick"]]))]
+    return [command, opt]
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
+          derandomize=True)
+@given(data=st.data())
+def test_bad_command_lines_are_one_line_errors_and_write_nothing(tmp_path, capsys, data):
+    """Generated command lines over every command that cannot succeed (a missing input, a
+    bad option value): exit 2, one message naming the problem, no traceback, nothing
+    written."""
+    args = data.draw(_bad_command_lines(tmp_path))
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own usage errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, (args, err)
+    assert "Traceback" not in err and err.strip(), (args, err)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before, args
