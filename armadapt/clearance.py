@@ -306,6 +306,34 @@ def distance_jacobian(rots, origins, joint, cx, cy, cz, nx, ny, nz, parent, axis
         i = parent[i]
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def capsules_point(wa, wb, prim_r, start, stop, px, py, pz, radius):  # pragma: no cover - compiled
+    """Signed distance from a sphere (centre ``p``, ``radius``) to the nearest of the placed
+    capsules ``start:stop`` (world end points ``wa``/``wb``), with the witness point c on
+    that capsule's axis and the unit normal n from c toward p: ``(d, cx, cy, cz, nx, ny, nz)``."""
+    best = np.inf
+    cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
+    for p in range(start, stop):
+        abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
+        denom = abx * abx + aby * aby + abz * abz
+        t = 0.0
+        if denom > 1e-24:
+            t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
+            t = min(max(t, 0.0), 1.0)
+        qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
+        dx, dy, dz = px - qx, py - qy, pz - qz
+        norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+        d = norm - prim_r[p] - radius
+        if d < best:
+            best = d
+            cx, cy, cz = qx, qy, qz
+            if norm > 1e-12:
+                nx, ny, nz = dx / norm, dy / norm, dz / norm
+            else:  # centre on the segment: any normal orthogonal to it
+                nx, ny, nz = _orthogonal(abx, aby, abz)
+    return best, cx, cy, cz, nx, ny, nz
+
+
 @numba.njit(cache=True, nogil=True)
 def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body_joint, body_centre, body_radius,
                          centers, radii, activation, want_jac, parent, axis, kind, q_index,
@@ -333,27 +361,7 @@ def capsule_sphere_batch(rots, origins, prim_a, prim_b, prim_r, body_start, body
                     dist[k, b, s] = lower
                     active[k, b, s] = False
                     continue
-                # the nearest of the body's capsules: witness point c on its axis, normal n toward p
-                best = np.inf
-                cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
-                for p in range(start, stop):
-                    abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
-                    denom = abx * abx + aby * aby + abz * abz
-                    t = 0.0
-                    if denom > 1e-24:
-                        t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
-                        t = min(max(t, 0.0), 1.0)
-                    qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
-                    dx, dy, dz = px - qx, py - qy, pz - qz
-                    norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-                    d = norm - prim_r[p] - radii[k, s]
-                    if d < best:
-                        best = d
-                        cx, cy, cz = qx, qy, qz
-                        if norm > 1e-12:
-                            nx, ny, nz = dx / norm, dy / norm, dz / norm
-                        else:  # centre on the segment: any normal orthogonal to it
-                            nx, ny, nz = _orthogonal(abx, aby, abz)
+                best, cx, cy, cz, nx, ny, nz = capsules_point(wa, wb, prim_r, start, stop, px, py, pz, radii[k, s])
                 dist[k, b, s] = best
                 active[k, b, s] = True
                 if want_jac:
@@ -454,27 +462,7 @@ def body_nearest(wa, wb, prim_r, start, stop, bc0, bc1, bc2, body_r, centers, ra
             lower = np.sqrt(d2) - reach
             if lower > activation or lower >= dist[n_keep - 1]:
                 continue
-            # the nearest of the body's capsules: witness point c on its axis, normal n toward p
-            best = np.inf
-            cx, cy, cz, nx, ny, nz = 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
-            for p in range(start, stop):
-                abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
-                denom = abx * abx + aby * aby + abz * abz
-                t = 0.0
-                if denom > 1e-24:
-                    t = ((px - wa[p, 0]) * abx + (py - wa[p, 1]) * aby + (pz - wa[p, 2]) * abz) / denom
-                    t = min(max(t, 0.0), 1.0)
-                qx, qy, qz = wa[p, 0] + t * abx, wa[p, 1] + t * aby, wa[p, 2] + t * abz
-                dx, dy, dz = px - qx, py - qy, pz - qz
-                norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-                d = norm - prim_r[p] - radii[s]
-                if d < best:
-                    best = d
-                    cx, cy, cz = qx, qy, qz
-                    if norm > 1e-12:
-                        nx, ny, nz = dx / norm, dy / norm, dz / norm
-                    else:  # centre on the segment: any normal orthogonal to it
-                        nx, ny, nz = _orthogonal(abx, aby, abz)
+            best, cx, cy, cz, nx, ny, nz = capsules_point(wa, wb, prim_r, start, stop, px, py, pz, radii[s])
             if best >= dist[n_keep - 1]:
                 continue
             slot = n_keep - 1  # insertion into the sorted keep list

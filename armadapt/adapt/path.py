@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ..clearance import SphereGroups, body_nearest, distance_jacobian, place_body
+from ..clearance import SphereGroups, body_nearest, capsules_point, distance_jacobian, place_body
 from ..errors import InputError
 from ..kinematics import fk_one
 from ..prediction import Prediction
@@ -224,17 +224,7 @@ class PathCheck:
 @numba.njit(cache=True, nogil=True)
 def _sphere_distance(wa, wb, prim_r, start, stop, centre, radius):  # pragma: no cover - compiled
     """Signed distance of one sphere to a placed body (capsules ``start:stop``)."""
-    best = np.inf
-    for p in range(start, stop):
-        abx, aby, abz = wb[p, 0] - wa[p, 0], wb[p, 1] - wa[p, 1], wb[p, 2] - wa[p, 2]
-        denom = abx * abx + aby * aby + abz * abz
-        t = 0.0
-        if denom > 1e-24:
-            t = ((centre[0] - wa[p, 0]) * abx + (centre[1] - wa[p, 1]) * aby + (centre[2] - wa[p, 2]) * abz) / denom
-            t = min(max(t, 0.0), 1.0)
-        dx, dy, dz = centre[0] - wa[p, 0] - t * abx, centre[1] - wa[p, 1] - t * aby, centre[2] - wa[p, 2] - t * abz
-        best = min(best, np.sqrt(dx * dx + dy * dy + dz * dz) - prim_r[p] - radius)
-    return best
+    return capsules_point(wa, wb, prim_r, start, stop, centre[0], centre[1], centre[2], radius)[0]
 
 
 @numba.njit(cache=True, nogil=True)
