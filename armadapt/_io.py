@@ -108,16 +108,20 @@ def refuse_overwriting(inputs, outputs) -> None:
 STALE_TEMP_AGE = 60.0  # s: a temporary file of a write this old was left by a killed writer
 
 
-def _remove_stale_temps(final: Path) -> None:
-    """Temporary files of earlier writes to ``final`` that were killed before they
-    could clean up (older than ``STALE_TEMP_AGE``)."""
+def remove_stale_temps(final: Path) -> None:
+    """Temporary files (or folders) of earlier writes to ``final`` that were killed
+    before they could clean up (older than ``STALE_TEMP_AGE``)."""
+    import shutil
     import time
 
     now = time.time()
     for old in final.parent.glob(f".{final.name}.*.tmp"):
         with contextlib.suppress(OSError):
             if now - old.stat().st_mtime > STALE_TEMP_AGE:
-                old.unlink()
+                if old.is_dir() and not old.is_symlink():
+                    shutil.rmtree(old)
+                else:
+                    old.unlink()
 
 
 def _file_mode() -> int:
@@ -138,7 +142,7 @@ def atomic_path(path: str | os.PathLike, what: str = "output") -> Iterator[Path]
     temporary files that killed writers left beside it are removed first.
     """
     final = check_writable_target(path, what)
-    _remove_stale_temps(final)
+    remove_stale_temps(final)
     fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
     os.close(fd)
     tmp_path = Path(tmp)

@@ -105,6 +105,14 @@ class Command:
     motion: int = 0
     rate: float = 0.0
 
+    def to_joint_state(self, joint_names, stamp: float = 0.0, frame_id: str = ""):
+        """This command as a ``sensor_msgs/msg/JointState`` message (rosbags; the fields
+        of rclpy's): ``joint_names`` a Robot or the controller's names in the robot's
+        joint order, ``stamp`` in seconds. See :func:`armadapt.ros.joint_state`."""
+        from .ros import joint_state
+
+        return joint_state(self, joint_names, stamp, frame_id)
+
 
 @dataclass(frozen=True)
 class Arrival:

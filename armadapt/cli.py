@@ -90,6 +90,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="live: play without waiting for a browser, and exit at the end")
     p.set_defaults(func=_cmd_play)
 
+    p = sub.add_parser("export", help="write a run file as a ROS 2 bag (MCAP) for Foxglove, RViz and ros2 bag play",
+                       description="Topics: /joint_states (the commands), /armadapt/plan (each replan's plan), "
+                                   "/armadapt/hand and /armadapt/hand_true (markers), /armadapt/forecast (the "
+                                   "predicted particles), stamped with the run's clock. Example: armadapt export "
+                                   "run.npz -o run.mcap")
+    p.add_argument("run", metavar="RUN.npz", help="run file (from simulate or demo)")
+    p.add_argument("-o", "--output", required=True, metavar="RUN.mcap",
+                   help="an .mcap file, or a new rosbag2 folder for any other name")
+    p.add_argument("--joint-names", default=None, metavar="NAME,NAME,...",
+                   help="the controller's joint names in the robot's order (default: the robot's)")
+    p.add_argument("--frame", default="world", help="frame_id of the positions (default world)")
+    p.set_defaults(func=_cmd_export)
+
     p = sub.add_parser("demo", help="the main job: every mode on the default scene, metrics, plots, replays")
     p.add_argument("-o", "--output", default="armadapt-demo", help="report folder (default armadapt-demo)")
     p.add_argument("--seeds", type=_count, default=None,  # None: armadapt.sim.demo.DEMO_SEEDS (not imported for --help)
@@ -210,6 +223,17 @@ def _cmd_play(args) -> int:
 
         screenshot(out, args.screenshot, moment=args.at)
         print(f"screenshot written to {args.screenshot}")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from .ros import export_run
+
+    refuse_overwriting({"run file": args.run}, {"-o": args.output})
+    names = None if args.joint_names is None else [n.strip() for n in args.joint_names.split(",")]
+    out = export_run(args.run, args.output, joint_names=names, frame_id=args.frame)
+    size = out.stat().st_size if out.is_file() else sum(f.stat().st_size for f in out.iterdir())
+    print(f"ROS 2 bag written to {out} ({size / 1e6:.1f} MB)")
     return 0
 
 

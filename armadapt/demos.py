@@ -253,7 +253,10 @@ def _read_bag(path: Path, wanted, topic: str | None):
         from rosbags.typesys import Stores, get_typestore
     except ImportError:  # pragma: no cover - rosbags is a dependency
         raise DemoError(f"{path}: reading ROS bags needs the 'rosbags' package") from None
-    bag_path = path.parent if path.suffix.lower() in (".db3", ".mcap") else path
+    # a storage file inside a rosbag2 folder is read with its metadata; a lone one (an
+    # .mcap from `armadapt export` or Foxglove) by itself
+    in_folder = path.suffix.lower() in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file()
+    bag_path = path.parent if in_folder else path
     try:
         with AnyReader([bag_path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
             conns = _joint_state_connections(reader, path, topic)

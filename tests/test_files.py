@@ -201,7 +201,7 @@ def _bad_command_lines(draw, where: Path):
     missing = str(where / ("missing-" + draw(_WORDS).replace("/", "_")))
     out = str(where / "out" / draw(st.sampled_from(["x.promp.json", "r.npz", "p.html", ""])))
     opt = draw(_VALUES)
-    command = draw(st.sampled_from(["teach", "simulate", "play", "study", "scenes", "bench", "nope"]))
+    command = draw(st.sampled_from(["teach", "simulate", "play", "study", "scenes", "bench", "export", "nope"]))
     if command == "teach":
         return ["teach", missing, "--robot", draw(st.sampled_from(["panda", "robby", opt])), "-o", out,
                 *draw(st.sampled_from([[], ["--n-basis", opt], ["--ridge", opt], ["--plot", out]]))]
@@ -216,6 +216,9 @@ def _bad_command_lines(draw, where: Path):
                                                           ["--workers", opt], []])), "-o", out]
     if command == "scenes":
         return ["scenes", "copy", "missing-" + draw(_WORDS).replace("/", "_"), "-o", out]
+    if command == "export":
+        return ["export", missing, "-o", draw(st.sampled_from([out, out + ".mcap", str(where / "bag")])),
+                *draw(st.sampled_from([[], ["--joint-names", opt], ["--frame", opt]]))]
     if command == "bench":
         return ["bench", "nope-" + draw(_WORDS), *draw(st.sampled_from([[], ["--quick"]]))]
     return [command, opt]

@@ -24,6 +24,7 @@ def run(quick: bool = False) -> Section:
     with tempfile.TemporaryDirectory(prefix="armadapt-bench-") as work:
         page = _html(sec, recorded, Path(work), seconds, steps, quick)
         _screenshot(sec, page, Path(work), quick)
+        _export(sec, recorded, Path(work), seconds, steps, quick)
     _viewer(sec, recorded, quick)
     return sec
 
@@ -39,6 +40,20 @@ def _html(sec: Section, recorded, work: Path, seconds: float, steps: int, quick:
         sec.add(f"write_html, {seconds:.0f} s run ({steps} steps, {len(recorded['replan_t'])} replans), {model}",
                 f"median {timing.median:.2f} s (n={timing.n}), {out.stat().st_size / 1e6:.1f} MB")
     return work / "replay.html"
+
+
+def _export(sec: Section, recorded, work: Path, seconds: float, steps: int, quick: bool) -> None:
+    from ..ros import export_run
+
+    out = work / "run.mcap"
+
+    def once():
+        out.unlink(missing_ok=True)
+        export_run(recorded, out)
+
+    timing = _wall(once, 1 if quick else 3)
+    sec.add(f"export_run (ROS 2 bag, MCAP), {seconds:.0f} s run ({steps} steps, {len(recorded['replan_t'])} replans)",
+            f"median {timing.median:.2f} s (n={timing.n}), {out.stat().st_size / 1e6:.1f} MB")
 
 
 def _screenshot(sec: Section, page: Path, work: Path, quick: bool) -> None:
