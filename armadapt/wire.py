@@ -66,10 +66,13 @@ class _Writer:
 
 
 class _Reader:
-    """Reads back what :class:`_Writer` wrote, as read-only views."""
+    """Reads back what :class:`_Writer` wrote, as views of one writable copy: the
+    compiled kernels see the same array types as in the control process (a read-only
+    array is another type to numba, which would compile it again in the worker, during
+    its first real replans)."""
 
     def __init__(self, payload, tag: float):
-        self.data = np.frombuffer(payload, dtype=np.float64)
+        self.data = np.frombuffer(payload, dtype=np.float64).copy()
         if not len(self.data) or self.data[0] != tag:
             raise ArmadaptError(f"a mailbox message is not what was expected (tag {tag})")
         self.at = 1

@@ -52,6 +52,9 @@ def test_a_request_comes_out_as_it_went_in(k, seed, resting, has_forecast, phase
         assert type(getattr(out, name)) is type(getattr(req, name))
     np.testing.assert_array_equal(out.weights, req.weights)
     np.testing.assert_array_equal(out.goal, req.goal)
+    # writable like the control process's arrays: a read-only one is another type to the
+    # compiled kernels, which the worker would compile again during its first replans
+    assert out.weights.flags.writeable and out.goal.flags.writeable
     if not has_forecast:
         assert out.forecast is None
         return
@@ -59,7 +62,7 @@ def test_a_request_comes_out_as_it_went_in(k, seed, resting, has_forecast, phase
         got = getattr(out.forecast, name)
         if isinstance(value, np.ndarray):
             np.testing.assert_array_equal(got, value)
-            assert got.shape == value.shape
+            assert got.shape == value.shape and got.flags.writeable
         else:
             assert got == value
 
