@@ -62,6 +62,7 @@ import numba
 import numpy as np
 import ruckig
 
+from . import checks
 from .adapt.ssm import SpeedSeparationMonitor
 from .basis import joint_state_at
 from .errors import ArmadaptError, InputError
@@ -148,14 +149,22 @@ def feasible_rate(robot, promp, samples: int = 400) -> float:
     return float(min(1.0 / promp.duration, by_velocity, by_acceleration))
 
 
-def _number(value, name: str, minimum: float = 0.0, strict: bool = False) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(value) or value < minimum or (strict and value <= minimum):
-        raise InputError(f"{name} must be a finite number {'>' if strict else '>='} {minimum}, got {value}")
-    return value
+WHO = "Adapter"  # the owner named in its parameter errors
+LIMIT_SLACK = 0.01  # rad or m a taught mean may pass a position limit by (the output clamps it)
+
+
+def _check_within_limits(robot, promp, k: int, samples: int = 400) -> None:
+    """Refuse a motion whose taught mean leaves the robot's position limits by more than
+    ``LIMIT_SLACK`` anywhere on ``samples`` phases (the arm could not follow it)."""
+    z = np.linspace(0.0, 1.0, samples)
+    q = promp.mean(z)
+    over = np.maximum(robot.lower - q, q - robot.upper)  # > 0: outside
+    worst = np.unravel_index(np.argmax(over), over.shape)
+    if over[worst] > LIMIT_SLACK:
+        i, j = int(worst[0]), int(worst[1])
+        raise InputError(f"motion {k}: its taught mean leaves the position limits of joint "
+                         f"{robot.joint_names[j]} at phase {z[i]:.3f} ({q[i, j]:.4g} outside "
+                         f"[{robot.lower[j]:.4g}, {robot.upper[j]:.4g}])")
 
 
 class Adapter:
@@ -178,10 +187,12 @@ class Adapter:
             if tuple(p.joint_names) != tuple(robot.joint_names):
                 raise InputError(f"the ProMP's joints {list(p.joint_names)} are not the robot's "
                                  f"{list(robot.joint_names)}")
+        for k, p in enumerate(motions):
+            _check_within_limits(robot, p, k)
         dwells = [dwell] * len(motions) if np.ndim(dwell) == 0 else list(dwell)
         if len(dwells) != len(motions):
             raise InputError(f"dwell must be a number >= 0 or one per motion ({len(motions)}), got {dwell!r}")
-        self.dwells = [_number(d, "dwell") for d in dwells]
+        self.dwells = [checks.duration(d, "dwell", owner=WHO) for d in dwells]
         self.robot, self.predictor, self.mode = robot, predictor, mode
         self.motions, self.repeat = motions, bool(repeat)
         self._rates = [feasible_rate(robot, p) for p in motions]  # nominal phase rates (1/s)
@@ -189,19 +200,21 @@ class Adapter:
             if rate < 1.0 / p.duration:
                 log.warning("motion %d was taught in %.2f s, faster than %s's joint limits allow: it runs in %.2f s",
                             k, p.duration, robot.name, 1.0 / rate)
-        self.margin = _number(margin, "margin")
-        self.replan_period = _number(replan_period, "replan_period", strict=True)
-        self.horizon = _number(horizon, "horizon", strict=True)
-        self.forecast_dt = _number(forecast_dt, "forecast_dt", strict=True)
-        if int(n_particles) != n_particles or n_particles < 1:
-            raise InputError(f"n_particles must be a positive integer, got {n_particles!r}")
-        self.n_particles = int(n_particles)
+        self.margin = checks.distance(margin, "margin", owner=WHO)
+        self.replan_period = checks.number(replan_period, "replan_period", low=0.0, low_open=True, high=60.0,
+                                           owner=WHO)
+        self.horizon = checks.number(horizon, "horizon", low=0.0, low_open=True, high=60.0, owner=WHO)
+        self.forecast_dt = checks.number(forecast_dt, "forecast_dt", low=0.0, low_open=True, high=self.horizon,
+                                         owner=WHO)
+        self.n_particles = checks.integer(n_particles, "n_particles", low=1, high=100_000, owner=WHO)
         self.ssm = ssm if mode != "none" else None
-        self.lost_timeout = _number(lost_timeout, "lost_timeout")
-        self.patience = _number(patience, "patience")
-        self.late_after = 3.0 * self.replan_period if late_after is None else _number(late_after, "late_after", 0.0,
-                                                                                        True)
-        self.handover_timeout = _number(handover_timeout, "handover_timeout", strict=True)
+        self.lost_timeout = checks.duration(lost_timeout, "lost_timeout", owner=WHO)
+        self.patience = checks.duration(patience, "patience", owner=WHO)
+        self.late_after = 3.0 * self.replan_period if late_after is None else checks.duration(
+            late_after, "late_after", positive=True, owner=WHO)
+        self.handover_timeout = checks.duration(handover_timeout, "handover_timeout", positive=True, owner=WHO)
+        prediction_seed = checks.integer(prediction_seed, "prediction_seed", low=0, high=2**63 - 1, owner=WHO)
+        obstacle_margin = checks.distance(obstacle_margin, "obstacle_margin", owner=WHO)
         self.threaded, self.block_on_handover = bool(threaded), bool(block_on_handover)
         self.replan_times: list[float] = []
         self._last_prediction: Prediction | None = None
@@ -213,7 +226,7 @@ class Adapter:
             args = dict(robot=robot, motions=motions, dwells=self.dwells, mode=mode, margin=self.margin,
                         deformer_options=dict(deformer_options or {}), scaler_options=dict(scaler_options or {}),
                         seed=int(prediction_seed), obstacles=self.obstacles,
-                        obstacle_margin=_number(obstacle_margin, "obstacle_margin"))
+                        obstacle_margin=obstacle_margin)
             if self.threaded:  # room for a result: its forecast's points, twice over, and the rest
                 points = 8 * 3 * self.n_particles * max(int(round(self.horizon / self.forecast_dt)), 1)
                 cpus = None if worker_cpus is None else checked_cpus(worker_cpus, "worker_cpus")

@@ -20,7 +20,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from . import checks
 from .errors import InputError
+
+UNDERFLOW = 200.0  # largest exponent 0.5 d^2 / h of the nearest RBF at a phase in [0, 1]
 
 
 def default_width(n_basis: int, overlap: float = 0.7) -> float:
@@ -34,6 +37,25 @@ class RBFBasis:
 
     centers: np.ndarray
     width: float
+
+    def __post_init__(self):
+        """Centres: at least 2 finite increasing phases; width: positive and wide enough
+        that at every phase in [0, 1] the nearest RBF is at least ``exp(-UNDERFLOW)``
+        (so the normalising sum and its cube stay far from underflow), at most 1e6."""
+        c = np.asarray(self.centers, dtype=float)
+        if c.ndim != 1 or len(c) < 2 or not np.all(np.isfinite(c)) or np.any(np.diff(c) <= 0):
+            raise InputError(f"basis centres must be at least 2 finite, increasing phases, got {self.centers!r}")
+        if not isinstance(self.centers, np.ndarray) or self.centers.dtype != np.float64:
+            c.setflags(write=False)
+            object.__setattr__(self, "centers", c)
+        h = checks.number(self.width, "width", low=0.0, low_open=True, high=1e6, owner="basis")
+        probes = np.concatenate(([0.0, 1.0], 0.5 * (c[1:] + c[:-1])))
+        far = float(np.max(np.min(np.abs(probes[:, None] - c[None, :]), axis=1)))
+        if 0.5 * far * far / h > UNDERFLOW * (1 + 1e-9):  # (1 + 1e-9): the bound itself, rounded, is fine
+            raise InputError(f"basis width {h:g} is too narrow for its centres: at phase distance {far:.3g} "
+                             f"from the nearest centre every RBF underflows (need width >= "
+                             f"{0.5 * far * far / UNDERFLOW:.3g})")
+        object.__setattr__(self, "width", h)
 
     @classmethod
     def uniform(cls, n_basis: int, width: float | None = None) -> RBFBasis:

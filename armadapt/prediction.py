@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import checks
 from .errors import InputError
+
+T0_MAX = 1e10  # s: |t0| of a static prediction (times after it must still be distinct floats)
 
 
 class Prediction:
@@ -44,6 +47,8 @@ class Prediction:
             raise InputError(f"prediction points must have shape ({len(times)}, M, 3) or ({len(times)}, M, P, 3), "
                              f"got {np.shape(points)}")
         n_parts = points.shape[2]
+        if np.asarray(radius).dtype.kind not in "iuf":
+            raise InputError(f"prediction radius must be a number or numbers (m), got {radius!r}")
         try:
             radii = np.broadcast_to(np.asarray(radius, dtype=float), (n_parts,)).copy()
         except ValueError:
@@ -54,8 +59,8 @@ class Prediction:
             raise InputError("prediction contains NaN or inf")
         if len(times) and (times[0] <= t0 - 1e-12 or np.any(np.diff(times) <= 0)):
             raise InputError("prediction times must increase and come after t0")
-        if not (np.all(np.isfinite(radii)) and np.all(radii >= 0)):
-            raise InputError(f"prediction radii must be finite and >= 0, got {radii}")
+        if not (np.all(np.isfinite(radii)) and np.all(radii >= 0) and np.all(radii <= checks.DISTANCE_MAX)):
+            raise InputError(f"prediction radius must be in [0, {checks.DISTANCE_MAX:g}] m, got {radii}")
         parts = ("hand",) if parts is None and n_parts == 1 else parts
         parts = tuple(f"sphere{p}" for p in range(n_parts)) if parts is None else tuple(str(p) for p in parts)
         if len(parts) != n_parts:
@@ -106,6 +111,12 @@ class Prediction:
     @classmethod
     def static(cls, center, radius, t0: float = 0.0, horizon: float = 1.0, dt: float = 0.05) -> Prediction:
         """Spheres that stay where they are: ``center`` (3,), (M, 3) particles or (M, P, 3)."""
+        who = "Prediction.static"
+        t0 = checks.number(t0, "t0", low=-T0_MAX, high=T0_MAX, owner=who)
+        horizon = checks.number(horizon, "horizon", low=0.0, low_open=True, high=3600.0, owner=who)
+        dt = checks.number(dt, "dt", low=0.0, low_open=True, high=horizon, owner=who)
+        if horizon / dt > checks.COUNT_MAX:
+            raise InputError(f"{who}: horizon / dt is {horizon / dt:.3g} steps, more than {checks.COUNT_MAX}")
         c = np.asarray(center, dtype=float)
         c = c.reshape(1, 1, 3) if c.ndim == 1 else (c[:, None, :] if c.ndim == 2 else c)
         n = max(int(round(horizon / dt)), 1)

@@ -24,11 +24,13 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 from scipy import linalg
 from scipy.linalg import lapack
 
+from . import checks
 from ._io import parse_json, read_text, write_text_atomic
 from .basis import RBFBasis, row_outer
 from .errors import InputError, PrompFileError
@@ -72,6 +74,10 @@ class FitReport:
     inside_2sigma: np.ndarray
 
 
+MIN_DURATION = 1e-3  # s: a motion shorter than one 1 kHz control cycle is not a motion
+MAX_WEIGHT = 1e4  # rad or m: the largest weight (a joint position) a ProMP may hold
+
+
 @dataclass(frozen=True, eq=False)
 class ProMP:
     """A Gaussian over basis weights; see the module docstring for the model.
@@ -107,6 +113,20 @@ class ProMP:
             )
         if demo_w.ndim != 2 or demo_w.shape[1] != d * n:
             raise InputError(f"demo_weights must have shape (n_demos, {d * n}), got {demo_w.shape}")
+        for name, arr in (("mu_w", mu), ("sigma_w", sigma), ("noise", noise), ("demo_weights", demo_w)):
+            if not np.all(np.isfinite(arr)):
+                raise InputError(f"ProMP {name} has NaN or infinite entries")
+        if np.any(noise < 0):
+            raise InputError("ProMP noise has a negative variance")
+        checks.number(self.duration, "duration (s)", low=MIN_DURATION, high=checks.TIME_MAX, owner="ProMP")
+        for name, arr, most in (("mu_w", mu, MAX_WEIGHT), ("demo_weights", demo_w, MAX_WEIGHT),
+                                ("sigma_w", sigma, MAX_WEIGHT**2), ("noise", noise, MAX_WEIGHT**2)):
+            if arr.size and np.abs(arr).max() > most:
+                raise InputError(f"ProMP {name} has an entry of {np.abs(arr).max():.3g}, more than the "
+                                 f"{most:g} any joint position (rad or m) or its variance can be")
+        names = list(self.joint_names)
+        if not names or not all(isinstance(x, str) and x for x in names) or len(set(names)) != len(names):
+            raise InputError(f"ProMP joint_names must be distinct non-empty strings, got {names!r}")
         for arr in (mu, sigma, noise, demo_w):
             arr.setflags(write=False)
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
@@ -354,6 +374,9 @@ class ProMP:
         demos = list(demos)
         if len(demos) < 2:
             raise InputError(f"fitting a ProMP needs at least 2 demonstrations, got {len(demos)}")
+        n_basis = checks.integer(n_basis, "n_basis", low=2, high=1000, owner="ProMP.fit")
+        ridge = checks.number(ridge, "ridge", low=0.0, high=1e6, owner="ProMP.fit")
+        cov_reg = checks.number(cov_reg, "cov_reg", low=0.0, high=1e6, owner="ProMP.fit")
         names = tuple(demos[0].joint_names)
         for demo in demos[1:]:
             if tuple(demo.joint_names) != names:
@@ -473,7 +496,7 @@ def _version() -> str:
 
 
 def _parse_promp(cls, doc, where: str) -> ProMP:
-    def fail(msg: str):
+    def fail(msg: str) -> NoReturn:
         raise PrompFileError(f"{where}: {msg}")
 
     if not isinstance(doc, dict):
@@ -533,12 +556,23 @@ def _parse_promp(cls, doc, where: str) -> ProMP:
     source = doc.get("source", {})
     if not isinstance(source, dict):
         fail("source must be an object")
-    basis = RBFBasis(centers, width)
     centers.setflags(write=False)
-    return cls(tuple(names), basis, mu, sigma, noise, duration, demo_w if demo_w.size else None, source)
+    try:
+        basis = RBFBasis(centers, width)
+        return cls(tuple(names), basis, mu, sigma, noise, duration, demo_w if demo_w.size else None, source)
+    except InputError as exc:  # what the constructors check (ranges, the basis' width)
+        fail(str(exc))
+
+
+def _has_bool(value) -> bool:
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, list) and any(_has_bool(v) for v in value)
 
 
 def _float_array(value, name: str, fail) -> np.ndarray:
+    if _has_bool(value):
+        fail(f"{name} must be numbers, not true/false")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):

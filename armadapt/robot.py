@@ -179,6 +179,10 @@ class RobotSpec:
     package_dirs: tuple[Path, ...]
 
 
+def _finite_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+
+
 def read_spec(path: Path) -> RobotSpec:
     """Parse and check a robot TOML file."""
     doc = read_toml(path, RobotError, "robot")
@@ -197,6 +201,8 @@ def read_spec(path: Path) -> RobotSpec:
     if not isinstance(collision, dict):
         raise RobotError(f"{path}: [collision] must be a table")
     caps = collision.get("capsules", "fit")
+    if not isinstance(caps, str):
+        raise RobotError(f"{path}: collision.capsules must be \"fit\" or a URDF path, got {caps!r}")
     capsules = None if caps == "fit" else resolve_path(caps, dirs, base)
     joints = doc.get("joints")
     if joints is not None and (not isinstance(joints, list) or not all(isinstance(j, str) for j in joints)):
@@ -204,9 +210,14 @@ def read_spec(path: Path) -> RobotSpec:
     lock = doc.get("lock", {})
     if not isinstance(lock, dict) or not all(isinstance(v, int | float) for v in lock.values()):
         raise RobotError(f"{path}: [lock] must map joint names to numbers")
+    if not all(_finite_number(v) for v in lock.values()):
+        raise RobotError(f"{path}: [lock] values must be finite numbers")
     home = doc.get("home")
-    if home is not None and (not isinstance(home, list) or not all(isinstance(v, int | float) for v in home)):
-        raise RobotError(f"{path}: 'home' must be a list of numbers")
+    if home is not None and (not isinstance(home, list) or not all(_finite_number(v) for v in home)):
+        raise RobotError(f"{path}: 'home' must be a list of finite numbers")
+    for key in ("name", "description", "tool_frame"):
+        if key in doc and not isinstance(doc[key], str):
+            raise RobotError(f"{path}: '{key}' must be a string, got {doc[key]!r}")
     limits = doc.get("limits", {})
     if not isinstance(limits, dict):
         raise RobotError(f"{path}: [limits] must be a table")
@@ -277,11 +288,14 @@ class Robot:
                 shipped = sorted(p.stem for p in data_dir("robots").glob("*.toml"))
                 raise RobotError(f"unknown robot {name!r} (shipped robots: {', '.join(shipped)})")
         spec = read_spec(path)
-        return cls.from_urdf(
-            spec.urdf, spec.srdf, spec.package_dirs, joints=spec.joints, lock=spec.lock, collision=collision,
-            capsules=spec.capsules, tool_frame=spec.tool_frame, home=spec.home, limits=spec.limits,
-            name=spec.name,
-        )
+        try:
+            return cls.from_urdf(
+                spec.urdf, spec.srdf, spec.package_dirs, joints=spec.joints, lock=spec.lock, collision=collision,
+                capsules=spec.capsules, tool_frame=spec.tool_frame, home=spec.home, limits=spec.limits,
+                name=spec.name,
+            )
+        except RobotError as exc:  # the values came from the robot file: name it too
+            raise RobotError(f"{path}: {exc}") from None
 
     @classmethod
     def from_urdf(
@@ -667,12 +681,22 @@ def _per_joint(value, names, key, where) -> Mapping:
         if unknown:
             raise RobotError(f"{where}: limits.{key}: unknown joint {unknown[0]!r}")
         return value
+    items = value if isinstance(value, list | tuple) else [value]
+    if not all(not isinstance(v, bool) and isinstance(v, int | float | np.floating | np.integer) for v in items):
+        raise RobotError(f"{where}: limits.{key} must be a number, one number per joint or a table of them, "
+                         f"got {value!r}")
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(len(names), float(arr))
     if arr.shape != (len(names),):
         raise RobotError(f"{where}: limits.{key} needs {len(names)} values (one per joint), got {arr.shape}")
     return dict(zip(names, arr, strict=True))
+
+
+# the largest velocity (rad/s or m/s), acceleration (/s^2) and jerk (/s^3) limit a joint
+# may have: far above any arm's (a Panda: 2.6, 20, 10^4; URDFs write 10^4 rad/s for "no
+# limit", Baxter's head_pan), low enough for the arithmetic
+LIMIT_MAX = {"velocity": 1e6, "acceleration": 1e9, "jerk": 1e12}
 
 
 def _limits(model, overrides, where) -> dict:
@@ -689,6 +713,8 @@ def _limits(model, overrides, where) -> dict:
         raise RobotError(f"{where}: unknown limit {unknown[0]!r} (known: lower, upper, velocity, acceleration, jerk)")
     for key, value in overrides.items():
         for joint, v in _per_joint(value, names, key, where).items():
+            if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+                raise RobotError(f"{where}: limit {key} of joint {joint!r} must be a number, got {v!r}")
             lim[key][names.index(joint)] = float(v)
     for i, name in enumerate(names):
         if not (np.isfinite(lim["lower"][i]) and np.isfinite(lim["upper"][i]) and lim["lower"][i] < lim["upper"][i]):
@@ -697,8 +723,9 @@ def _limits(model, overrides, where) -> dict:
         if not np.isfinite(lim["jerk"][i]):
             lim["jerk"][i] = lim["acceleration"][i] / DEFAULT_JERK_RAMP
         for key in ("velocity", "acceleration", "jerk"):
-            if not (np.isfinite(lim[key][i]) and lim[key][i] > 0):
-                raise RobotError(f"{where}: joint {name!r} needs a positive {key} limit, got {lim[key][i]}")
+            if not (np.isfinite(lim[key][i]) and 0 < lim[key][i] <= LIMIT_MAX[key]):
+                raise RobotError(f"{where}: joint {name!r} needs a positive {key} limit of at most "
+                                 f"{LIMIT_MAX[key]:g}, got {lim[key][i]}")
     return lim
 
 

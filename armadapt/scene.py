@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import checks
 from ._io import data_dir, did_you_mean, read_toml
 from .errors import ArmadaptError, InputError, SceneError
 from .obstacle import Obstacle
@@ -197,6 +198,11 @@ def _parse(path: Path, doc: dict) -> Scene:
     base = doc.get("robot_base", {})
     base_position = _vector(base.get("position", [0.0, 0.0, 0.0]), "robot_base.position", fail)
     base_yaw = _number(base.get("yaw", 0.0), "robot_base.yaw", fail)
+    if abs(base_yaw) > 2 * math.pi:
+        fail(f"robot_base.yaw must be in [-2 pi, 2 pi] rad, got {base_yaw!r}")
+    for key in ("name", "description"):
+        if key in doc and not isinstance(doc[key], str):
+            fail(f"{key} must be a string, got {doc[key]!r}")
     motions = doc["robot_motions"]
     if not isinstance(motions, dict) or not motions:
         fail("[robot_motions] must map motion names to ProMP files")
@@ -219,12 +225,19 @@ def _parse(path: Path, doc: dict) -> Scene:
     if not isinstance(dwell, list) or len(dwell) != len(sequence):
         fail(f"robot_task.dwell must list one dwell time per motion ({len(sequence)})")
     dwell = tuple(_number(d, "robot_task.dwell", fail, minimum=0.0) for d in dwell)
+    if any(d > checks.TIME_MAX for d in dwell):
+        fail(f"robot_task.dwell must be at most {checks.TIME_MAX:g} s, got {list(dwell)}")
     human = _human(doc["human"], stations, fail)
     adapter = _section(doc.get("adapter", {}), AdapterSpec, "adapter", fail)
     simulation = _section(doc.get("simulation", {}), SimulationSpec, "simulation", fail)
     robot = doc["robot"]
     if not isinstance(robot, str):
         fail("robot must be a shipped robot name (e.g. 'panda') or a robot TOML path")
+    if not robot.endswith(".toml"):
+        shipped = sorted(p.stem for p in data_dir("robots").glob("*.toml"))
+        if robot not in shipped:
+            fail(f"robot: unknown robot {robot!r}{did_you_mean(robot, shipped)} (shipped robots: "
+                 f"{', '.join(shipped)}; or a robot TOML path)")
     obstacles = doc.get("obstacles", [])
     if not isinstance(obstacles, list):
         fail("obstacles must be a list of [[obstacles]] tables")
@@ -277,7 +290,7 @@ def _human(doc, stations, fail) -> HumanSpec:
         fail("human.task must be a list of steps, each a non-empty list of station names")
     for step in task:
         for goal in step:
-            if goal not in stations:
+            if not isinstance(goal, str) or goal not in stations:
                 fail(f"human.task: unknown station {goal!r} (stations: {', '.join(stations)})")
     dwell = doc.get("dwell", {})
     if not isinstance(dwell, dict):
@@ -285,7 +298,8 @@ def _human(doc, stations, fail) -> HumanSpec:
     for goal, value in dwell.items():
         if goal not in stations:
             fail(f"human.dwell: unknown station {goal!r}")
-        _number(value, f"human.dwell.{goal}", fail, minimum=0.0)
+        if _number(value, f"human.dwell.{goal}", fail, minimum=0.0) > checks.TIME_MAX:
+            fail(f"human.dwell.{goal} must be at most {checks.TIME_MAX:g} s, got {value!r}")
     extra = {"task": tuple(tuple(s) for s in task), "dwell": {k: float(v) for k, v in dwell.items()}}
     if "shoulder" in doc:
         extra["shoulder"] = tuple(float(v) for v in _vector(doc["shoulder"], "human.shoulder", fail))
@@ -338,8 +352,22 @@ def _section(doc, cls, name, fail, extra=None):
             value = _number(value, f"{name}.{key}", fail, minimum=0.0)
             if value <= 0 and key not in ("dropout", "marker_noise"):
                 fail(f"{name}.{key} must be positive, got {value}")
+        if not isinstance(value, bool) and isinstance(value, int | float):
+            most, unit = _MAXIMA.get(key, (checks.DISTANCE_MAX, "m"))
+            if value > most:
+                fail(f"{name}.{key} must be at most {most:g}{' ' + unit if unit else ''}, got {value!r}")
         values[key] = value
     return cls(**values)
+
+
+# the largest value a scene field may take (and its unit); fields not named here are
+# lengths in m, at most checks.DISTANCE_MAX
+_MAXIMA = {
+    "rate": (10_000.0, "Hz"), "control_rate": (10_000.0, "Hz"), "reach_base": (3600.0, "s"),
+    "reach_per_metre": (3600.0, "s/m"), "replan_period": (60.0, "s"), "horizon": (60.0, "s"),
+    "forecast_dt": (60.0, "s"), "time_budget": (3600.0, "s"), "n_particles": (100_000, ""),
+    "learning_cycles": (checks.COUNT_MAX, ""), "shared_cycles": (checks.COUNT_MAX, ""),
+}
 
 
 def _goal_tolerance(value, name, fail):
@@ -348,7 +376,10 @@ def _goal_tolerance(value, name, fail):
         if value not in ("demonstrated", "free"):
             fail(f"{name} must be \"demonstrated\", \"free\" or a number of radians, got {value!r}")
         return value
-    return _number(value, name, fail, minimum=0.0)
+    value = _number(value, name, fail, minimum=0.0)
+    if value > 2 * math.pi:
+        fail(f"{name} must be at most 2 pi rad, got {value!r}")
+    return value
 
 
 def goal_option(value):
@@ -365,6 +396,10 @@ def _number(value, name, fail, minimum=None) -> float:
 
 
 def _vector(value, name, fail) -> np.ndarray:
+    """[x, y, z] in m, each within ``checks.DISTANCE_MAX`` of the origin."""
     if not isinstance(value, list) or len(value) != 3:
         fail(f"{name} must be [x, y, z] in metres, got {value!r}")
-    return np.array([_number(v, name, fail) for v in value])
+    out = np.array([_number(v, name, fail) for v in value])
+    if np.any(np.abs(out) > checks.DISTANCE_MAX):
+        fail(f"{name} must lie within {checks.DISTANCE_MAX:g} m of the origin, got {value!r}")
+    return out

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import checks
 from ..errors import InputError
 from ..obstacle import ObstacleSet
 from .budget import CLOCKS, Clock
@@ -121,14 +122,31 @@ class SpatialDeformer:
         if tuple(promp.joint_names) != tuple(robot.joint_names):
             raise InputError(f"the ProMP's joints {list(promp.joint_names)} are not the robot's "
                              f"{list(robot.joint_names)}")
-        _check_positive(margin, "margin", allow_zero=True)
-        _check_positive(time_budget, "time_budget")
-        _check_positive(trust_region, "trust_region")
+        who = "SpatialDeformer"
+        margin = checks.distance(margin, "margin", owner=who)
+        time_budget = checks.duration(time_budget, "time_budget", positive=True, owner=who)
+        trust_region = checks.number(trust_region, "trust_region", low=0.0, low_open=True, high=1e3, owner=who)
+        n_waypoints = checks.integer(n_waypoints, "n_waypoints", low=2, high=1000, owner=who)
+        n_limit_samples = checks.integer(n_limit_samples, "n_limit_samples", low=2, owner=who)
+        position_tol = checks.number(position_tol, "position_tol", low=0.0, high=1.0, owner=who)
+        velocity_tol = checks.number(velocity_tol, "velocity_tol", low=0.0, high=1.0, owner=who)
+        max_iterations = checks.integer(max_iterations, "max_iterations", low=1, owner=who)
+        rows_per_window = checks.integer(rows_per_window, "rows_per_window", low=1, high=1000, owner=who)
+        full_reg = checks.number(full_reg, "full_reg", low=0.0, high=1e6, owner=who)
+        restarts = checks.integer(restarts, "restarts", low=1, high=1000, owner=who)
+        polish = checks.integer(polish, "polish", low=1, high=1000, owner=who)
+        gain_tolerance = checks.number(gain_tolerance, "gain_tolerance", low=0.0, high=1.0, owner=who)
+        hold = checks.duration(hold, "hold", owner=who)
+        obstacle_margin = checks.distance(obstacle_margin, "obstacle_margin", owner=who)
+        if self_margin is not None:
+            self_margin = checks.distance(self_margin, "self_margin", owner=who)
         if clock not in CLOCKS:
             raise InputError(f"clock must be one of {CLOCKS}, got {clock!r}")
-        if not (goal_tolerance is None or goal_tolerance == GOAL_DEFAULT or (
-                isinstance(goal_tolerance, int | float) and np.isfinite(goal_tolerance) and goal_tolerance >= 0)):
-            raise InputError(f"goal_tolerance must be >= 0 rad, {GOAL_DEFAULT!r} or None, got {goal_tolerance!r}")
+        if not (goal_tolerance is None or goal_tolerance == GOAL_DEFAULT):
+            if isinstance(goal_tolerance, str):
+                raise InputError(f"goal_tolerance must be >= 0 rad, {GOAL_DEFAULT!r} or None, got {goal_tolerance!r}")
+            goal_tolerance = checks.number(goal_tolerance, "goal_tolerance (rad)", low=0.0, high=2 * np.pi,
+                                           owner=who)
         self.robot, self.promp, self.margin = robot, promp, float(margin)
         self.covariance = covariance
         self.d_matrix = objective_matrix(promp, covariance, full_reg)
@@ -142,8 +160,8 @@ class SpatialDeformer:
         self.max_iterations = int(max_iterations)
         self.time_budget, self.clock = float(time_budget), clock
         self.init_from_demos = bool(init_from_demos) and len(promp.demo_weights) > 0
-        self.restarts = int(restarts)
-        self.polish = max(int(polish), 1)
+        self.restarts = restarts
+        self.polish = polish
         self.gain_tolerance = float(gain_tolerance)  # relative: a smaller gain ends the polish
         self.hold = float(hold)
         self.goal_tolerance = goal_tolerance
@@ -152,13 +170,11 @@ class SpatialDeformer:
         self._tolerances: dict[bytes, np.ndarray] = {}
         self._goals: dict[tuple[bytes, float], Goal] = {}  # Goal pieces by (goal, phase rate)
         self.previous: np.ndarray | None = None  # the last plan this deformer returned
-        _check_positive(obstacle_margin, "obstacle_margin", allow_zero=True)
         self.obstacles = obstacles if isinstance(obstacles, ObstacleSet) else ObstacleSet(obstacles)
         self.obstacle_margin = float(obstacle_margin)
         self.exempt = exempt_pairs(robot, promp, self.obstacles, self.obstacle_margin)
         self.self_pairs = None
         if self_margin is not None:
-            _check_positive(self_margin, "self_margin", allow_zero=True)
             self.self_pairs = self_pairs(robot, promp, float(self_margin), n_waypoints)
 
     # ------------------------------------------------------------ problem
@@ -401,9 +417,3 @@ def _same_plan(prob: DeformationProblem, a, b) -> bool:
     bound positions: the basis is a partition of unity)."""
     diff = np.abs(np.asarray(a) - np.asarray(b)) * prob.active
     return bool(diff.max() <= UNCHANGED)
-
-
-def _check_positive(value, name: str, allow_zero: bool = False) -> None:
-    ok = np.isfinite(value) and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        raise InputError(f"{name} must be {'>= 0' if allow_zero else 'positive'}, got {value}")

@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..errors import InputError
+from .. import checks
 
 
 @dataclass(frozen=True)
@@ -45,10 +45,10 @@ class SpeedSeparationMonitor:
     intrusion: float = 0.05  # m, C
 
     def __post_init__(self):
-        for name in ("reaction_time", "stopping_time", "intrusion"):
-            value = getattr(self, name)
-            if not (value >= 0 and value < float("inf")):
-                raise InputError(f"speed-and-separation monitor: {name} must be >= 0, got {value}")
+        who = "speed-and-separation monitor"
+        for name in ("reaction_time", "stopping_time"):
+            object.__setattr__(self, name, checks.number(getattr(self, name), name, low=0.0, high=60.0, owner=who))
+        object.__setattr__(self, "intrusion", checks.distance(self.intrusion, "intrusion", owner=who))
 
     def protective_distance(self, robot_speed: float, human_speed: float) -> float:
         """``S_p`` in m for the given speeds (m/s)."""

@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import checks
 from ..errors import InputError
 from ..obstacle import ObstacleSet
 from ..prediction import Prediction
@@ -225,10 +226,21 @@ class TemporalScaler:
                  obstacle_margin: float = 0.02):
         if check not in CHECKS:
             raise InputError(f"check must be one of {CHECKS}, got {check!r}")
-        if not (0 < eps_start < 1 and 0 < eps_stop < 1):
-            raise InputError(f"eps_start and eps_stop must be in (0, 1), got {eps_start}, {eps_stop}")
-        if not (np.isfinite(gamma_opt) and gamma_opt > 0):
-            raise InputError(f"gamma_opt must be positive, got {gamma_opt}")
+        who = "TemporalScaler"
+        eps_start = checks.number(eps_start, "eps_start", low=0.0, high=1.0, low_open=True, high_open=True, owner=who)
+        eps_stop = checks.number(eps_stop, "eps_stop", low=0.0, high=1.0, low_open=True, high_open=True, owner=who)
+        gamma_opt = checks.number(gamma_opt, "gamma_opt", low=0.0, low_open=True, high=1e6, owner=who)
+        margin = checks.distance(margin, "margin", owner=who)
+        safety_distance = checks.distance(safety_distance, "safety_distance", owner=who)
+        n_checks = checks.integer(n_checks, "n_checks", low=2, owner=who)
+        if max_rate is not None:
+            max_rate = checks.number(max_rate, "max_rate (1/s)", low=0.0, low_open=True, high=1e3, owner=who)
+        stop_threshold = checks.number(stop_threshold, "stop_threshold", low=0.0, high=1.0, high_open=True,
+                                       owner=who)
+        hold = checks.duration(hold, "hold", owner=who)
+        resume_band = checks.distance(resume_band, "resume_band", owner=who)
+        resume_after = checks.duration(resume_after, "resume_after", owner=who)
+        obstacle_margin = checks.distance(obstacle_margin, "obstacle_margin", owner=who)
         if tuple(promp.joint_names) != tuple(robot.joint_names):
             raise InputError("the ProMP's joints are not the robot's")
         self.robot, self.promp, self.margin = robot, promp, float(margin)
@@ -237,8 +249,6 @@ class TemporalScaler:
         self.safety_distance = float(safety_distance)
         self.n_checks = int(n_checks)
         self.max_rate = float(max_rate) if max_rate is not None else 1.0 / promp.duration
-        if not (np.isfinite(self.max_rate) and self.max_rate > 0):
-            raise InputError(f"max_rate must be positive, got {max_rate}")
         self.stop_threshold = float(stop_threshold)
         self.hold = float(hold)  # s the arm rests at the end of the motion (kept clear too)
         # static obstacles: slowing cannot go around them, but the arm stops before one

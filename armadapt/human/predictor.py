@@ -20,9 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from .. import checks
 from .._io import parse_json, read_text, write_text_atomic
 from ..errors import ArmadaptError, InputError
 from ..prediction import Prediction
+from . import schema
 from .arm import ArmModel
 from .belief import BeliefTracker, TransitionModel
 from .calibration import ForecastCalibration
@@ -60,6 +62,7 @@ class HumanPredictor:
                  belief: BeliefTracker | None = None, transitions: TransitionModel | None = None,
                  params: PredictorParams | None = None, seed: int = 0, *, arm: ArmModel | None = None,
                  shoulder=None):
+        seed = checks.integer(seed, "seed", low=0, high=2**63 - 1, owner="HumanPredictor")
         self.filter = filter or HandFilter()
         self.arm = arm if arm is not None else ArmModel()
         if not isinstance(self.arm, ArmModel):
@@ -336,6 +339,8 @@ class HumanPredictor:
             raise ArmadaptError(f"{path}: a human model is a JSON object, got {type(doc).__name__}")
         try:
             return cls.from_dict(doc, **kwargs)
+        except InputError as exc:
+            raise ArmadaptError(f"{path}: {exc}") from None
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise ArmadaptError(f"{path}: broken human model ({type(exc).__name__}: {exc})") from None
 
@@ -343,6 +348,9 @@ class HumanPredictor:
     def from_dict(cls, doc: dict, **kwargs) -> HumanPredictor:
         if doc.get("format") != FORMAT_NAME or doc.get("version") != FORMAT_VERSION:
             raise ValueError(f"not an {FORMAT_NAME} version {FORMAT_VERSION} document")
+        found = schema.problems(doc)
+        if found:
+            raise InputError(f"human model: {found}")
         g = doc["gmm"]
         gmm = IncrementalGMM(g["init_std"], g["min_std"], g["new_threshold"], g["min_support"], g["lifetime"])
         gmm.n_points, gmm._next_id = int(g["n_points"]), int(g["next_id"])
