@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from dataclasses import dataclass
 
 from .errors import InputError
 
@@ -76,3 +77,34 @@ def distance(value, name: str, *, positive: bool = False, owner: str = "") -> fl
 def duration(value, name: str, *, positive: bool = False, owner: str = "") -> float:
     """A time span in s: in ``[0, TIME_MAX]`` (``(0, ...`` if ``positive``)."""
     return number(value, name, low=0.0, high=TIME_MAX, low_open=positive, owner=owner)
+
+
+@dataclass(frozen=True)
+class Num:
+    """The range of a numeric field: a finite number in [low, high] (``low_open``: low
+    excluded). Shared by a constructor's checks and the schema of its file."""
+
+    low: float
+    high: float
+    low_open: bool = False
+
+    def check(self, value, name: str, owner: str = "") -> float:
+        return number(value, name, low=self.low, high=self.high, low_open=self.low_open, owner=owner)
+
+
+@dataclass(frozen=True)
+class Int:
+    """The range of a whole-number field, [low, high]."""
+
+    low: int
+    high: int = 10**9
+
+    def check(self, value, name: str, owner: str = "") -> int:
+        return integer(value, name, low=self.low, high=self.high, owner=owner)
+
+
+def fields(obj, ranges: dict, owner: str) -> None:
+    """Check the attributes ``ranges`` names on ``obj`` and store them back as float/int
+    (``object.__setattr__``, so frozen dataclasses work too)."""
+    for name, spec in ranges.items():
+        object.__setattr__(obj, name, spec.check(getattr(obj, name), name, owner))

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from . import checks
 from ._io import did_you_mean
 from .errors import InputError
 
@@ -61,18 +62,24 @@ class Obstacle:
         if self.kind not in KINDS:
             raise InputError(f"obstacle {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}")
         want = {"box": 3, "sphere": 1, "cylinder": 2, "plane": 0, "capsule": 2}[self.kind]
-        size = tuple(float(s) for s in self.size)
-        if len(size) != want or not all(math.isfinite(s) and s > 0 for s in size):
-            raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} positive sizes (m), "
+        try:
+            if any(isinstance(s, str | bytes | bool) for s in self.size):
+                raise TypeError("not numbers")
+            size = tuple(float(s) for s in self.size)
+        except (TypeError, ValueError):
+            raise InputError(f"obstacle {self.name!r}: sizes must be numbers (m), got {self.size!r}") from None
+        if len(size) != want or not all(math.isfinite(s) and 0 < s <= checks.DISTANCE_MAX for s in size):
+            raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} sizes in (0, "
+                             f"{checks.DISTANCE_MAX:g}] m, "
                              f"got {self.size!r}")
         rot = np.array(self.rotation, dtype=float)
         pos = np.array(self.position, dtype=float)
         if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
             raise InputError(f"obstacle {self.name!r}: rotation must be a proper 3x3 rotation matrix")
-        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)) or np.any(np.abs(pos) > checks.DISTANCE_MAX):
             raise InputError(f"obstacle {self.name!r}: position must be 3 finite numbers (m), got {self.position!r}")
-        if self.margin is not None and not (isinstance(self.margin, int | float) and math.isfinite(self.margin)
-                                            and self.margin >= 0):
+        if self.margin is not None and not (isinstance(self.margin, int | float) and not isinstance(self.margin, bool)
+                                            and 0 <= self.margin <= checks.DISTANCE_MAX):
             raise InputError(f"obstacle {self.name!r}: margin must be a number >= 0 (m), got {self.margin!r}")
         rot.setflags(write=False)
         pos.setflags(write=False)

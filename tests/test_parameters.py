@@ -18,6 +18,9 @@ import armadapt as aa
 from armadapt.adapt.ssm import SpeedSeparationMonitor
 from armadapt.checks import integer, number
 from armadapt.errors import InputError
+from armadapt.human.arm import ArmModel
+from armadapt.human.goals import GoalTracker, IncrementalGMM
+from armadapt.human.kalman import HandFilter
 from armadapt.scene import Scene
 
 
@@ -36,6 +39,11 @@ def _makers(panda, motions):
         "RBFBasis": lambda **k: aa.RBFBasis(**{"centers": np.linspace(0.0, 1.0, 7), "width": 0.0072, **k}),
         "HumanPredictor": lambda **k: aa.HumanPredictor(**k),
         "Adapter": lambda **k: aa.Adapter(panda, motions, aa.HumanPredictor(), "none", **k),
+        "HandFilter": lambda **k: HandFilter(**k),
+        "ArmModel": lambda **k: ArmModel(**k),
+        "IncrementalGMM": lambda **k: IncrementalGMM(**k),
+        "GoalTracker": lambda **k: GoalTracker(**k),
+        "Obstacle": lambda **k: aa.Obstacle.sphere(**{"radius": 0.1, "position": [0.5, 0.0, 0.2], **k}),
     }
 
 
@@ -90,11 +98,37 @@ SPEC = [
     ("Adapter", "handover_timeout", float, 0, 86400, True, False),
     ("Adapter", "prediction_seed", int, 0, 2**63 - 1, False, False),
     ("Adapter", "obstacle_margin", float, 0, 100, False, False),
+    ("HandFilter", "measurement_noise", float, 1e-6, 10, False, False),
+    ("HandFilter", "accel_density", float, 1e-9, 1e6, False, False),
+    ("HandFilter", "gate", float, 0.1, 1e6, False, False),
+    ("HandFilter", "max_rejects", int, 0, 10**9, False, False),
+    ("HandFilter", "reset_after", float, 1e-3, 86400, False, False),
+    ("HandFilter", "initial_speed_std", float, 1e-6, 100, False, False),
+    ("ArmModel", "upper", float, 1e-3, 10, False, False),
+    ("ArmModel", "forearm", float, 1e-3, 10, False, False),
+    ("ArmModel", "upper_radius", float, 1e-3, 1, False, False),
+    ("ArmModel", "forearm_radius", float, 1e-3, 1, False, False),
+    ("ArmModel", "swivel", float, -2 * math.pi, 2 * math.pi, False, False),
+    ("ArmModel", "swivel_std", float, 0, 2 * math.pi, True, False),
+    ("ArmModel", "reach", float, 1e-3, 10, False, False),
+    ("ArmModel", "n_forearm", int, 1, 100, False, False),
+    ("ArmModel", "n_upper", int, 1, 100, False, False),
+    ("IncrementalGMM", "init_std", float, 1e-6, 10, False, False),
+    ("IncrementalGMM", "min_std", float, 1e-6, 10, False, False),
+    ("IncrementalGMM", "new_threshold", float, 1e-3, 1e6, False, False),
+    ("IncrementalGMM", "min_support", float, 0, 1e12, False, False),
+    ("IncrementalGMM", "lifetime", int, 1, 10**9, False, False),
+    ("GoalTracker", "still_radius", float, 0, 100, False, False),
+    ("GoalTracker", "min_still", float, 0, 86400, False, False),
+    ("GoalTracker", "leave_radius", float, 0, 100, False, False),
+    ("Obstacle", "radius", float, 0, 100, True, False),
 ]
 
 
 # a horizon shorter than the default step is refused as a step longer than the horizon
-PARTNERS = {("Prediction.static", "horizon"): "horizon|dt", ("Adapter", "horizon"): "horizon|forecast_dt"}
+# (and an obstacle's radius is one of its sizes)
+PARTNERS = {("Prediction.static", "horizon"): "horizon|dt", ("Adapter", "horizon"): "horizon|forecast_dt",
+            ("Obstacle", "radius"): "size"}
 
 
 def inside(value, kind, low, high, low_open, high_open) -> bool:
@@ -146,6 +180,14 @@ def test_number_checks_agree_with_the_closed_form(x, a, b, low_open, high_open):
     else:
         with pytest.raises(InputError, match="x must"):
             number(x, "x", low=low, high=high, low_open=low_open, high_open=high_open)
+
+
+@pytest.mark.parametrize("args, name", [(dict(seed=-1), "seed"), (dict(seed=1.5), "seed"),
+                                        (dict(shared_cycles=0), "shared_cycles"), (dict(max_time=math.inf), "max_time"),
+                                        (dict(max_time=0.0), "max_time"), (dict(shared_cycles=math.nan), "shared_cycles")])
+def test_simulate_refuses_bad_numbers_before_it_starts(args, name):
+    with pytest.raises(InputError, match=f"simulate: {name}"):
+        aa.simulate("pick_place", "none", **args)
 
 
 def test_integers_are_integers():

@@ -32,10 +32,19 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .. import checks
 from ..errors import InputError
 
 DOWN = np.array([0.0, 0.0, -1.0])
 ACROSS = np.array([1.0, 0.0, 0.0])
+
+
+# the ranges of ArmModel's fields (m, rad, counts; shared with the saved model's schema)
+ARM_RANGES = {"upper": checks.Num(1e-3, 10.0), "forearm": checks.Num(1e-3, 10.0),
+              "upper_radius": checks.Num(1e-3, 1.0), "forearm_radius": checks.Num(1e-3, 1.0),
+              "swivel": checks.Num(-2 * math.pi, 2 * math.pi), "swivel_std": checks.Num(0.0, 2 * math.pi, True),
+              "side": checks.Num(-1.0, 1.0), "reach": checks.Num(1e-3, 10.0), "n_forearm": checks.Int(1, 100),
+              "n_upper": checks.Int(1, 100)}
 
 
 @dataclass(frozen=True)
@@ -54,10 +63,7 @@ class ArmModel:
     n_upper: int = 3
 
     def __post_init__(self):
-        for name in ("upper", "forearm", "upper_radius", "forearm_radius", "swivel_std", "reach"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InputError(f"arm model {name} must be a positive number, got {value!r}")
+        checks.fields(self, ARM_RANGES, "arm model")
         if self.side not in (1.0, -1.0):
             raise InputError(f"arm model side must be +1 (right) or -1 (left), got {self.side!r}")
         if int(self.n_forearm) < 1 or int(self.n_upper) < 1:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import checks
 from .belief import logsumexp
 
 
@@ -49,13 +50,16 @@ class GoalComponent:
 class IncrementalGMM:
     """Engel & Heinen's incremental GMM over 3-D points (see the module docstring)."""
 
+    RANGES = {"init_std": checks.Num(1e-6, 10.0), "min_std": checks.Num(1e-6, 10.0),
+              "new_threshold": checks.Num(1e-3, 1e6), "min_support": checks.Num(0.0, 1e12),
+              "lifetime": checks.Int(1)}
+
     def __init__(self, init_std: float = 0.03, min_std: float = 0.005, new_threshold: float = 16.27,
                  min_support: float = 2.5, lifetime: int = 12):
-        self.init_std = float(init_std)
-        self.min_std = float(min_std)
-        self.new_threshold = float(new_threshold)  # chi2(3 dof) 99.9 %
-        self.min_support = float(min_support)
-        self.lifetime = int(lifetime)
+        self.init_std, self.min_std = init_std, min_std
+        self.new_threshold = new_threshold  # chi2(3 dof) 99.9 %
+        self.min_support, self.lifetime = min_support, lifetime
+        checks.fields(self, self.RANGES, "goal mixture")
         self.components: list[GoalComponent] = []
         self.n_points = 0
         self._next_id = 0
@@ -170,9 +174,9 @@ class GoalTracker:
 
     def __init__(self, still_radius: float = 0.015, min_still: float = 0.15, leave_radius: float = 0.03,
                  gmm: IncrementalGMM | None = None):
-        self.still_radius = float(still_radius)
-        self.min_still = float(min_still)
-        self.leave_radius = float(leave_radius)
+        self.still_radius = checks.distance(still_radius, "still_radius", owner="goal tracker")
+        self.min_still = checks.duration(min_still, "min_still", owner="goal tracker")
+        self.leave_radius = checks.distance(leave_radius, "leave_radius", owner="goal tracker")
         self.gmm = gmm or IncrementalGMM()
         self._stay: _Stay | None = None
 

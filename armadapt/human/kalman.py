@@ -29,20 +29,25 @@ import numba
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from .. import checks
+
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
 
 
 class HandFilter:
     """Kalman filter of the wrist; ``position``, ``velocity``, ``speed`` after ``update``."""
 
+    # physical floors, not zero: 1e-300 m of noise or a gate of 1e-300 sigma load but
+    # filter nonsense (shared with the saved model's schema, armadapt.human.schema)
+    RANGES = {"measurement_noise": checks.Num(1e-6, 10.0), "accel_density": checks.Num(1e-9, 1e6),
+              "gate": checks.Num(0.1, 1e6), "max_rejects": checks.Int(0), "reset_after": checks.Num(1e-3, 86_400.0),
+              "initial_speed_std": checks.Num(1e-6, 100.0)}
+
     def __init__(self, measurement_noise: float = 0.003, accel_density: float = 0.15, gate: float = 5.0,
                  max_rejects: int = 8, reset_after: float = 0.5, initial_speed_std: float = 1.0):
-        self.measurement_noise = float(measurement_noise)
-        self.accel_density = float(accel_density)
-        self.gate = float(gate)
-        self.max_rejects = int(max_rejects)
-        self.reset_after = float(reset_after)
-        self.initial_speed_std = float(initial_speed_std)
+        self.measurement_noise, self.accel_density, self.gate = measurement_noise, accel_density, gate
+        self.max_rejects, self.reset_after, self.initial_speed_std = max_rejects, reset_after, initial_speed_std
+        checks.fields(self, self.RANGES, "hand filter")
         self.kf = KalmanFilter(dim_x=6, dim_z=3)
         self.kf.H = _H.copy()
         self.kf.R = np.eye(3) * self.measurement_noise**2

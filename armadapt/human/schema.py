@@ -4,34 +4,24 @@ broken or edited file is one error naming the field instead of NaN forecasts lat
 
 A schema is a nested structure: a dict is a JSON object with exactly those keys (keys
 in ``OPTIONAL`` may be missing: files saved before they existed), ``[item]`` a list of
-``item``, and a leaf one of :class:`Num`, :class:`Int`, :class:`Matrix`. Lower bounds
+``item``, and a leaf one of :class:`~armadapt.checks.Num`,
+:class:`~armadapt.checks.Int`, :class:`Matrix`; the ranges of the filter, the goal
+mixture and the arm are their constructors' own (``RANGES``). Lower bounds
 of scales (noise, widths, lengths) are physical floors, not zero: a filter with 1e-300
 m of measurement noise or an arm 1e-300 m long loads but forecasts nonsense.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..checks import DISTANCE_MAX, TIME_MAX
-
-
-@dataclass(frozen=True)
-class Num:
-    """A finite number in [low, high] (``low_open``: low excluded)."""
-
-    low: float
-    high: float
-    low_open: bool = False
-
-
-@dataclass(frozen=True)
-class Int:
-    low: int
-    high: int = 10**9
+from ..checks import DISTANCE_MAX, TIME_MAX, Int, Num
+from ..errors import InputError
+from .arm import ARM_RANGES
+from .goals import IncrementalGMM
+from .kalman import HandFilter
 
 
 @dataclass(frozen=True)
@@ -44,27 +34,20 @@ class Matrix:
 
 COUNT = Int(0)
 PROB = Num(0.0, 1.0)
-LENGTH = Num(0.0, DISTANCE_MAX, low_open=True)
 COORD = Num(-DISTANCE_MAX, DISTANCE_MAX)
 
 SCHEMA = {
     "format": str, "version": Int(1, 1),
     "goals": [{"id": COUNT, "mean": [COORD], "cov": Matrix((3, 3), DISTANCE_MAX**2), "support": Num(0.0, 1e12),
                "born": COUNT, "dwell_total": Num(0.0, 1e12), "dwell_count": COUNT}],
-    "gmm": {"n_points": COUNT, "next_id": COUNT, "init_std": Num(1e-6, 10.0), "min_std": Num(1e-6, 10.0),
-            "new_threshold": Num(1e-3, 1e6), "min_support": Num(0.0, 1e12), "lifetime": Int(1)},
+    "gmm": {"n_points": COUNT, "next_id": COUNT, **IncrementalGMM.RANGES},
     "transitions": {"history": Int(1, 100), "beta": Num(1e-9, 1e6),
                     "tables": [{"past": [COUNT], "count": COUNT, "probs": {str: PROB}}]},
-    "arm": {"upper": Num(1e-3, 10.0), "forearm": Num(1e-3, 10.0), "upper_radius": Num(1e-3, 1.0),
-            "forearm_radius": Num(1e-3, 1.0), "swivel": Num(-2 * math.pi, 2 * math.pi),
-            "swivel_std": Num(0.0, 2 * math.pi), "side": Num(-1.0, 1.0), "reach": Num(1e-3, 10.0),
-            "n_forearm": Int(1, 100), "n_upper": Int(1, 100)},
+    "arm": ARM_RANGES,
     "shoulder": [COORD],
     "history": [COUNT],
     "reach_timing": {"info": Matrix((2, 2), 1e12), "vec": [Num(-1e12, 1e12)], "n": COUNT},
-    "filter": {"measurement_noise": Num(1e-6, 10.0), "accel_density": Num(1e-9, 1e6),
-               "gate": Num(0.1, 1e6), "max_rejects": COUNT, "reset_after": Num(1e-3, TIME_MAX),
-               "initial_speed_std": Num(1e-6, 100.0)},
+    "filter": HandFilter.RANGES,
     "calibration": {"lead": Num(0.01, 60.0), "every": Num(1e-3, TIME_MAX), "target": Num(0.01, 1.0),
                     "window": Int(1, 10**6), "particles": Int(1, 10**5), "misses": [COORD],
                     "margin": Num(0.0, DISTANCE_MAX)},
@@ -100,14 +83,10 @@ def _check(value, schema, where: str) -> str | None:
         return _check_matrix(value, schema, here)
     if isinstance(value, bool) or not isinstance(value, int | float):
         return f"{here} must be a number, got {value!r}"
-    if isinstance(schema, Int):
-        if not isinstance(value, int) or not schema.low <= value <= schema.high:
-            return f"{here} must be a whole number in [{schema.low}, {schema.high}], got {value!r}"
-        return None
-    low_ok = value > schema.low if schema.low_open else value >= schema.low
-    if not (math.isfinite(value) and low_ok and value <= schema.high):
-        left = "(" if schema.low_open else "["
-        return f"{here} must be a finite number in {left}{schema.low:g}, {schema.high:g}], got {value!r}"
+    try:
+        schema.check(value, here)
+    except InputError as exc:
+        return str(exc)
     return None
 
 

@@ -17,7 +17,7 @@ import logging
 
 import numpy as np
 
-from .. import __version__
+from .. import __version__, checks
 from ..adapt.ssm import SpeedSeparationMonitor
 from ..adapter import MODES, Adapter
 from ..errors import InputError
@@ -90,8 +90,12 @@ def simulate(scene, mode: str = "spatial", seed: int = 0, *, shared_cycles: int 
     """Run the scene in ``mode``; see the module docstring."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
+    seed = checks.integer(seed, "seed", low=0, high=2**32 - 1, owner="simulate")
+    max_time = checks.duration(max_time, "max_time", positive=True, owner="simulate")
+    if shared_cycles is not None:
+        shared_cycles = checks.integer(shared_cycles, "shared_cycles", low=1, owner="simulate")
     scene = scene if isinstance(scene, Scene) else Scene.load(scene)
-    cycles = scene.simulation.shared_cycles if shared_cycles is None else int(shared_cycles)
+    cycles = scene.simulation.shared_cycles if shared_cycles is None else shared_cycles
     robot = _robot(scene.robot)
     mesh = robot.with_collision("mesh")
     motions = scene.load_motions()
