@@ -69,8 +69,8 @@ class Obstacle:
         except (TypeError, ValueError):
             raise InputError(f"obstacle {self.name!r}: sizes must be numbers (m), got {self.size!r}") from None
         if len(size) != want or not all(math.isfinite(s) and 0 < s <= checks.DISTANCE_MAX for s in size):
-            raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} sizes in (0, "
-                             f"{checks.DISTANCE_MAX:g}] m, "
+            raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} positive sizes of at most "
+                             f"{checks.DISTANCE_MAX:g} m, "
                              f"got {self.size!r}")
         rot = np.array(self.rotation, dtype=float)
         pos = np.array(self.position, dtype=float)

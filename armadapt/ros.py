@@ -230,9 +230,10 @@ def _check_run(run, robot) -> None:
     for key, width in (("q", robot.nq), ("qd", robot.nq), ("hand", 3), ("hand_obs", 3)):
         if np.shape(run[key]) != (n, width):
             raise RunFileError(f"run {key} has shape {np.shape(run[key])}, robot {robot.name} needs {(n, width)}")
-    t = np.asarray(run["t"], dtype=float)
-    if n and (not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) < 0)):
-        raise RunFileError("run t must be finite, >= 0 and non-decreasing to stamp messages with it")
+    for key in ("t", "replan_t"):
+        t = np.asarray(run[key], dtype=float)
+        if len(t) and (not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) < 0)):
+            raise RunFileError(f"run {key} must be finite, >= 0 and non-decreasing to stamp messages with it")
     points = np.shape(run["prediction_points"])
     if len(run["replan_t"]) and (len(points) != 4 or points[-1] != 3):
         raise RunFileError(f"run prediction_points must be (replans, steps, points, 3), got {points}")

@@ -166,3 +166,44 @@ def test_a_robot_file_with_one_field_changed_is_a_sound_robot_or_refused(tmp_pat
     for limit in (robot.velocity_limit, robot.acceleration_limit, robot.jerk_limit):
         assert np.all(np.isfinite(limit)) and np.all(limit > 0)
     assert np.all(robot.lower < robot.upper) and robot.within_limits(robot.home)
+
+
+def _run_variant(array: np.ndarray, kind: str, rng) -> np.ndarray:
+    a = np.array(array)
+    if kind == "strings":
+        return a.astype(str)
+    if kind == "shape":
+        return a.reshape(-1)[: max(a.size - 1, 0)]
+    if kind == "reversed":
+        return a[::-1].copy()
+    if kind == "empty":
+        return a[:0]
+    b = a.astype(float)
+    if b.size:
+        b.flat[int(rng.integers(b.size))] = {"nan": np.nan, "inf": np.inf, "huge": 1e300, "negative": -1.0}[kind]
+    return b
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
+          derandomize=True)
+@given(key=st.sampled_from(["t", "q", "qd", "phase", "motion", "status", "hand", "hand_obs", "separation",
+                            "replan_t", "prediction_points", "plan_weights", "plan_motion"]),
+       kind=st.sampled_from(["nan", "inf", "huge", "negative", "strings", "shape", "reversed", "empty"]),
+       seed=st.integers(0, 1000))
+def test_a_run_file_with_one_array_changed_exports_or_is_refused(tmp_path, panda, key, kind, seed):
+    from helpers import synthetic_run
+
+    from armadapt.ros import export_run
+    from armadapt.sim.run import Run
+
+    run = synthetic_run(panda)
+    run.arrays[key] = _run_variant(run.arrays[key], kind, np.random.default_rng(seed))
+    file = tmp_path / "run.npz"
+    run.save(file)
+    (tmp_path / "run.mcap").unlink(missing_ok=True)  # the folder is shared by the examples
+    try:
+        loaded = Run.load(file)
+        export_run(loaded, tmp_path / "run.mcap")  # a run that loads can be used
+    except ArmadaptError as exc:
+        assert file.name in str(exc) or "run " in str(exc)
+        assert not (tmp_path / "run.mcap").exists()

@@ -114,8 +114,8 @@ SPEC = [
     ("ArmModel", "n_forearm", int, 1, 100, False, False),
     ("ArmModel", "n_upper", int, 1, 100, False, False),
     ("IncrementalGMM", "init_std", float, 1e-6, 10, False, False),
-    ("IncrementalGMM", "min_std", float, 1e-6, 10, False, False),
-    ("IncrementalGMM", "new_threshold", float, 1e-3, 1e6, False, False),
+    ("IncrementalGMM", "min_std", float, 1e-12, 10, False, False),
+    ("IncrementalGMM", "new_threshold", float, 1e-3, 1e12, False, False),
     ("IncrementalGMM", "min_support", float, 0, 1e12, False, False),
     ("IncrementalGMM", "lifetime", int, 1, 10**9, False, False),
     ("GoalTracker", "still_radius", float, 0, 100, False, False),
@@ -182,9 +182,11 @@ def test_number_checks_agree_with_the_closed_form(x, a, b, low_open, high_open):
             number(x, "x", low=low, high=high, low_open=low_open, high_open=high_open)
 
 
-@pytest.mark.parametrize("args, name", [(dict(seed=-1), "seed"), (dict(seed=1.5), "seed"),
-                                        (dict(shared_cycles=0), "shared_cycles"), (dict(max_time=math.inf), "max_time"),
-                                        (dict(max_time=0.0), "max_time"), (dict(shared_cycles=math.nan), "shared_cycles")])
+@pytest.mark.parametrize("args, name", [
+    (dict(seed=-1), "seed"), (dict(seed=1.5), "seed"), (dict(shared_cycles=0), "shared_cycles"),
+    (dict(max_time=math.inf), "max_time"), (dict(max_time=0.0), "max_time"),
+    (dict(shared_cycles=math.nan), "shared_cycles"),
+])
 def test_simulate_refuses_bad_numbers_before_it_starts(args, name):
     with pytest.raises(InputError, match=f"simulate: {name}"):
         aa.simulate("pick_place", "none", **args)

@@ -50,8 +50,9 @@ class GoalComponent:
 class IncrementalGMM:
     """Engel & Heinen's incremental GMM over 3-D points (see the module docstring)."""
 
-    RANGES = {"init_std": checks.Num(1e-6, 10.0), "min_std": checks.Num(1e-6, 10.0),
-              "new_threshold": checks.Num(1e-3, 1e6), "min_support": checks.Num(0.0, 1e12),
+    # (a min_std of 1e-12 m turns the floor off, as the closed-form test does)
+    RANGES = {"init_std": checks.Num(1e-6, 10.0), "min_std": checks.Num(1e-12, 10.0),
+              "new_threshold": checks.Num(1e-3, 1e12), "min_support": checks.Num(0.0, 1e12),
               "lifetime": checks.Int(1)}
 
     def __init__(self, init_std: float = 0.03, min_std: float = 0.005, new_threshold: float = 16.27,

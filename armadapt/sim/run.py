@@ -21,6 +21,8 @@ from ..errors import RunFileError
 
 FORMAT_NAME = "armadapt.run"
 FORMAT_VERSION = 1
+FINITE = ("t", "q", "qd", "phase", "replan_t", "plan_weights")  # what was commanded or planned is never NaN
+INTEGER = ("motion", "status", "plan_motion")
 SERIES = ("t", "q", "qd", "phase", "motion", "status", "hand", "hand_obs", "separation")
 REPLANS = ("replan_t", "prediction_points", "plan_weights", "plan_motion")
 
@@ -90,6 +92,29 @@ class Run:
         for key in SERIES:
             if len(arrays[key]) != n:
                 raise RunFileError(f"{path}: {key} has {len(arrays[key])} rows, t has {n}")
-        if len(arrays["prediction_points"]) != len(arrays["replan_t"]):
-            raise RunFileError(f"{path}: prediction_points and replan_t disagree in length")
+        for key in REPLANS[1:]:
+            if len(arrays[key]) != len(arrays["replan_t"]):
+                raise RunFileError(f"{path}: {key} has {len(arrays[key])} rows, replan_t has {len(arrays['replan_t'])}")
+        for key, ndim in (("t", 1), ("phase", 1), ("q", 2), ("qd", 2), ("hand", 2), ("replan_t", 1),
+                          ("plan_weights", 2), ("plan_motion", 1)):
+            if arrays[key].ndim != ndim:
+                raise RunFileError(f"{path}: {key} must have {ndim} dimension{'s' if ndim > 1 else ''}, "
+                                   f"got shape {arrays[key].shape}")
+        _check_values(path, arrays)
         return cls(header, arrays)
+
+
+def _check_values(path, arrays: dict) -> None:
+    """Kinds and values: numbers everywhere, whole numbers for indices, finite commands,
+    plans and clocks (markers may be NaN: unseen), time that does not go backwards."""
+    for key in SERIES + REPLANS:
+        a = arrays[key]
+        if a.dtype.kind not in ("iu" if key in INTEGER else "iuf") and not (key in INTEGER and a.size == 0):
+            raise RunFileError(f"{path}: {key} must be {'whole numbers' if key in INTEGER else 'numbers'}, "
+                               f"got dtype {a.dtype}")
+        if key in FINITE and not np.all(np.isfinite(a)):
+            row = int(np.argwhere(~np.isfinite(a))[0][0])
+            raise RunFileError(f"{path}: {key} has a NaN or infinite entry (row {row})")
+    for key in ("t", "replan_t"):
+        if np.any(np.diff(arrays[key]) < 0):
+            raise RunFileError(f"{path}: {key} goes backwards (row {int(np.argmax(np.diff(arrays[key]) < 0)) + 1})")
