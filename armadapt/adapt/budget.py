@@ -18,12 +18,14 @@ from ..errors import InputError
 
 CLOCKS = ("wall", "modelled")
 
-# modelled seconds per piece of work (median on the project's 2-core bench machine)
+# modelled seconds per piece of work: medians on the project's 2-core bench machine over
+# the crossing bench's replans that deform or return (3 runs, 2026-12-17: problem 227-291
+# us, evaluate 335-372, qp 355-385, starts 585-613)
 MODELLED_COST = {
-    "problem": 0.4e-3,  # the replan's problem set up (grids, spheres, pieces)
-    "evaluate": 0.4e-3,  # a plan checked against every piece, with Jacobians
-    "qp": 0.35e-3,  # one SQP step's rows assembled and its QP solved
-    "starts": 0.7e-3,  # the candidate starts built and ranked
+    "problem": 0.25e-3,  # the replan's problem set up (grids, spheres, pieces)
+    "evaluate": 0.35e-3,  # a plan checked against every piece, with Jacobians
+    "qp": 0.37e-3,  # one SQP step's rows assembled and its QP solved
+    "starts": 0.6e-3,  # the candidate starts built and ranked
 }
 
 
