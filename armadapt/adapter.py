@@ -127,7 +127,8 @@ class Arrival:
 
 
 def _marker(value, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    # a copy: a read-only or strided marker array would be another type to the kernels
+    arr = np.array(value, dtype=float)
     if arr.shape != (3,):
         raise InputError(f"{name} must have shape (3,) or be None, got {arr.shape}")
     return arr
@@ -277,6 +278,10 @@ class Adapter:
         now = _plan_state(self.weights, promp.n_joints, promp.basis.centers, float(promp.basis.width), 0.5, 0.1,
                           self._v_lim, self._a_lim, self._j_lim, self._displacement)
         self.robot.capsule_clearance.approach(now[0][0], now[0][1], np.zeros((1, 3)), np.zeros(1))
+        # the rest of the path against a person who stopped (the resume check; its first
+        # call loaded two kernels inside a step: 11 ms)
+        rest = promp.trajectory(self.weights, np.linspace(0.5, 1.0, 16))
+        self.robot.capsule_clearance.nearest(rest, np.full((1, 3), 1e3), np.full(1, 0.05), 1, False)
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
         warm.update(0.0, np.zeros(3))
         warm.update(0.01, np.zeros(3))

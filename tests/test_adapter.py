@@ -147,21 +147,41 @@ def test_bad_steps(panda, motions):
         aa.Adapter(panda, motions, aa.HumanPredictor(), "none", dwell=[1.0])
 
 
-def test_no_kernel_is_compiled_after_the_adapter_is_built(panda, motions):
-    """Everything the control cycle and the inline replanner run is compiled (or loaded)
-    while the Adapter is built: a moving hand with a shoulder marker for 3 s, replans
-    deforming and slowing, adds no new specialisation to any numba kernel (a read-only
-    array is another type to numba; one compiled inside step stalled it for seconds)."""
-    import gc
+FRESH_KERNELS = """
+import gc, sys, numpy as np
+import armadapt as aa
+from numba.core.registry import CPUDispatcher
+from armadapt.scene import Scene
+robot, motions = aa.Robot.load("panda"), Scene.load("pick_place").load_motions()
+adapter = aa.Adapter(robot, motions, aa.HumanPredictor(), "hybrid", threaded=THREADED, block_on_handover=True)
+kernels = [o for o in gc.get_objects() if isinstance(o, CPUDispatcher)]
+before = {id(k): len(k.overloads) for k in kernels}
+parked = robot.tool_position(motions[0].mean([0.55])[0])  # on the path ahead
+parked = np.repeat(parked, 2)[::2]  # strided and read-only, as a driver's buffer may be
+parked.setflags(write=False)
+for k in range(700):  # 7 s at 100 Hz: moving, then parked on the path (stop, resume checks), then gone
+    t = (k + 1) * 0.01
+    hand = np.array([0.5, 0.15 * np.sin(k / 30.0), 0.35]) if k < 150 else (parked if k < 550 else
+                                                                              np.array([1.3, 0.0, 0.4]))
+    adapter.step(t, hand, shoulder=np.array([0.9, 0.3, 0.6]))
+adapter.close()
+print(" ".join(k.py_func.__qualname__ for k in kernels if len(k.overloads) > before[id(k)]) or "none")
+"""
 
-    from numba.core.registry import CPUDispatcher
 
-    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid")
-    kernels = [o for o in gc.get_objects() if isinstance(o, CPUDispatcher)]
-    before = {id(k): len(k.overloads) for k in kernels}
-    for k in range(300):
-        hand = np.array([0.5, 0.15 * np.sin(k / 30.0), 0.35])
-        adapter.step((k + 1) * 0.01, hand, shoulder=np.array([0.9, 0.3, 0.6]))
-    adapter.close()
-    grew = [k.py_func.__qualname__ for k in kernels if len(k.overloads) > before[id(k)]]
-    assert grew == []
+@pytest.mark.parametrize("threaded", [False, True])
+def test_no_kernel_is_compiled_or_loaded_after_the_adapter_is_built(threaded):
+    """Everything the control cycle (and an inline replanner) runs is compiled (or loaded
+    from the cache) while the Adapter is built, in a fresh interpreter where nothing else
+    ran first: a moving hand with a shoulder marker, then parked on the path (the stop,
+    the resume checks of the rest of the path), then gone, adds no specialisation to any
+    numba kernel (a read-only array is another type to numba; one compiled inside step
+    stalled it for seconds, and the resume check's first call loaded two kernels from
+    the cache inside a step: 11 ms)."""
+    import subprocess
+    import sys
+
+    script = FRESH_KERNELS.replace("THREADED", repr(threaded))
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "none"

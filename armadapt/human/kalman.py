@@ -98,7 +98,8 @@ class HandFilter:
             self._start(t, np.asarray(p, dtype=float))
             return True
         dt = max(t - self.time, 0.0)
-        z = np.zeros(3) if lost else np.asarray(p, dtype=float)
+        # a copy: a read-only or strided marker array is another type to the compiled step
+        z = np.zeros(3) if lost else np.array(p, dtype=float)
         used = cv_step(self.kf.x, self.kf.P, dt, self.accel_density, self.measurement_noise**2, z, self.gate**2,
                        not lost)
         self.time = max(self.time, t)
