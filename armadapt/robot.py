@@ -196,6 +196,8 @@ def read_spec(path: Path) -> RobotSpec:
     dirs = tuple(default_package_dirs())
     base = path.parent
     urdf = resolve_path(doc["urdf"], dirs, base)
+    if "srdf" in doc and not isinstance(doc["srdf"], str):
+        raise RobotError(f"{path}: 'srdf' must be a path or package:// URI, got {doc['srdf']!r}")
     srdf = resolve_path(doc["srdf"], dirs, base) if doc.get("srdf") else None
     collision = doc.get("collision", {})
     if not isinstance(collision, dict):

@@ -48,6 +48,37 @@ def _replaced(doc, path, value):
     return out
 
 
+def _edited(doc, data, *, toml: bool = False):
+    """``doc`` with one drawn field replaced by a drawn value; in TOML, which has no
+    null, None leaves the key out instead."""
+    path = data.draw(st.sampled_from(sorted(_leaves(doc), key=str)))
+    value = data.draw(VALUES)
+    changed = _replaced(doc, path, value)
+    if toml and value is None:
+        node = changed
+        for key in path[:-1]:
+            node = node[key]
+        del node[path[-1]]
+    return changed
+
+
+def _write_toml(file: Path, doc) -> bool:
+    try:
+        file.write_text(tomli_w.dumps(doc))
+    except (TypeError, ValueError):  # not expressible in TOML (e.g. a list of mixed kinds)
+        return False
+    return True
+
+
+def _loaded_or_refused(load, file: Path):
+    """What ``load(file)`` gives, or None when it refuses with an error naming the file."""
+    try:
+        return load(file)
+    except ArmadaptError as exc:
+        assert file.name in str(exc)
+        return None
+
+
 @pytest.fixture(scope="module")
 def human_doc():
     p = aa.HumanPredictor()
@@ -77,30 +108,22 @@ def _human_works(pred: aa.HumanPredictor) -> None:
 @given(data=st.data())
 def test_a_promp_file_with_one_field_changed_loads_into_a_working_promp_or_is_refused(tmp_path, data):
     doc = json.loads((ROOT / "scenes/pick_place/F_to_E.promp.json").read_text())
-    path = data.draw(st.sampled_from(sorted(_leaves(doc), key=str)))
     file = tmp_path / "m.promp.json"
-    file.write_text(json.dumps(_replaced(doc, path, data.draw(VALUES))))
-    try:
-        promp = aa.ProMP.load(file)
-    except ArmadaptError as exc:
-        assert file.name in str(exc)
-        return
-    _promp_works(promp)
+    file.write_text(json.dumps(_edited(doc, data)))
+    promp = _loaded_or_refused(aa.ProMP.load, file)
+    if promp is not None:
+        _promp_works(promp)
 
 
 @settings(max_examples=700, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
           derandomize=True)
 @given(data=st.data())
 def test_a_human_model_with_one_field_changed_forecasts_or_is_refused(tmp_path, human_doc, data):
-    path = data.draw(st.sampled_from(sorted(_leaves(human_doc), key=str)))
     file = tmp_path / "human.json"
-    file.write_text(json.dumps(_replaced(human_doc, path, data.draw(VALUES))))
-    try:
-        pred = aa.HumanPredictor.load(file)
-    except ArmadaptError as exc:
-        assert file.name in str(exc)
-        return
-    _human_works(pred)
+    file.write_text(json.dumps(_edited(human_doc, data)))
+    pred = _loaded_or_refused(aa.HumanPredictor.load, file)
+    if pred is not None:
+        _human_works(pred)
 
 
 @pytest.fixture(scope="module")
@@ -117,23 +140,11 @@ def test_a_scene_with_one_field_changed_is_sound_or_refused(scene_folder, data):
     import tomllib
 
     doc = tomllib.loads((ROOT / "scenes/pick_place.toml").read_text())
-    path = data.draw(st.sampled_from(sorted(_leaves(doc), key=str)))
-    value = data.draw(VALUES)
-    changed = _replaced(doc, path, value)
-    if value is None:  # TOML has no null: the key is left out instead
-        node = changed
-        for key in path[:-1]:
-            node = node[key]
-        del node[path[-1]]
     file = scene_folder / "s.toml"
-    try:
-        file.write_text(tomli_w.dumps(changed))
-    except (TypeError, ValueError):  # not expressible in TOML (e.g. mixed arrays in old writers)
+    if not _write_toml(file, _edited(doc, data, toml=True)):
         return
-    try:
-        scene = Scene.load(file)
-    except ArmadaptError as exc:
-        assert file.name in str(exc)
+    scene = _loaded_or_refused(Scene.load, file)
+    if scene is None:
         return
     numbers = [scene.base_yaw, *scene.base_position, *scene.dwell, *np.ravel(list(scene.stations.values()))]
     numbers += [v for v in vars(scene.human).values() if isinstance(v, float)]
@@ -149,19 +160,11 @@ def test_a_robot_file_with_one_field_changed_is_a_sound_robot_or_refused(tmp_pat
     import tomllib
 
     doc = tomllib.loads((ROOT / "robots/panda.toml").read_text())
-    path = data.draw(st.sampled_from(sorted(_leaves(doc), key=str)))
-    value = data.draw(VALUES)
-    if value is None:
-        return
     file = tmp_path / "r.toml"
-    try:
-        file.write_text(tomli_w.dumps(_replaced(doc, path, value)))
-    except (TypeError, ValueError):
+    if not _write_toml(file, _edited(doc, data, toml=True)):
         return
-    try:
-        robot = aa.Robot.load(str(file))
-    except ArmadaptError as exc:
-        assert file.name in str(exc)
+    robot = _loaded_or_refused(lambda f: aa.Robot.load(str(f)), file)
+    if robot is None:
         return
     for limit in (robot.velocity_limit, robot.acceleration_limit, robot.jerk_limit):
         assert np.all(np.isfinite(limit)) and np.all(limit > 0)
@@ -207,3 +210,14 @@ def test_a_run_file_with_one_array_changed_exports_or_is_refused(tmp_path, panda
     except ArmadaptError as exc:
         assert file.name in str(exc) or "run " in str(exc)
         assert not (tmp_path / "run.mcap").exists()
+
+
+def test_a_robot_file_whose_srdf_is_not_a_path_is_refused(tmp_path):
+    """Found by the structured fuzz: ``srdf = nan`` was an AttributeError."""
+    import tomllib
+
+    doc = tomllib.loads((ROOT / "robots/panda.toml").read_text())
+    file = tmp_path / "r.toml"
+    assert _write_toml(file, {**doc, "srdf": math.nan})
+    with pytest.raises(ArmadaptError, match="r.toml: 'srdf' must be a path"):
+        aa.Robot.load(str(file))
