@@ -62,12 +62,11 @@ class Obstacle:
         if self.kind not in KINDS:
             raise InputError(f"obstacle {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}")
         want = {"box": 3, "sphere": 1, "cylinder": 2, "plane": 0, "capsule": 2}[self.kind]
-        try:
-            if any(isinstance(s, str | bytes | bool) for s in self.size):
-                raise TypeError("not numbers")
-            size = tuple(float(s) for s in self.size)
-        except (TypeError, ValueError):
-            raise InputError(f"obstacle {self.name!r}: sizes must be numbers (m), got {self.size!r}") from None
+        numbers = isinstance(self.size, tuple | list | np.ndarray) and all(
+            isinstance(s, int | float | np.floating | np.integer) and not isinstance(s, bool) for s in self.size)
+        if not numbers:
+            raise InputError(f"obstacle {self.name!r}: sizes must be numbers (m), got {self.size!r}")
+        size = tuple(float(s) for s in self.size)
         if len(size) != want or not all(math.isfinite(s) and 0 < s <= checks.DISTANCE_MAX for s in size):
             raise InputError(f"obstacle {self.name!r}: a {self.kind} needs {want} positive sizes of at most "
                              f"{checks.DISTANCE_MAX:g} m, "

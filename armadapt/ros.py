@@ -22,8 +22,8 @@ and bag time) with the run's own clock, ``t`` seconds from its start:
 ``/armadapt/forecast`` (visualization_msgs/msg/MarkerArray)
     at each replan, a DELETEALL then one SPHERE_LIST per sphere of the person (hand,
     forearm, ...): the particles' positions (m) at ``FORECAST_STEPS`` of the recorded
-    forecast steps, with the sphere's diameter, green now fading to blue at the horizon; each lasts until
-    the next replan.
+    forecast steps, with the sphere's diameter, green now fading to blue at the horizon;
+    each lasts until the next replan.
 
 Frames: positions are in ``frame_id`` (default ``"world"``, the scene's frame).
 """
@@ -68,15 +68,18 @@ def typestore():
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-def _stamp(types, seconds: float):
-    """builtin_interfaces/Time of ``seconds`` >= 0 (rounded to the nanosecond)."""
+def _ns(types, kind: str, seconds: float):
+    """builtin_interfaces/``kind`` (Time or Duration) of ``seconds`` >= 0, to the nanosecond."""
     ns = int(round(float(seconds) * 1e9))
-    return types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return types[f"builtin_interfaces/msg/{kind}"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _stamp(types, seconds: float):
+    return _ns(types, "Time", seconds)
 
 
 def _duration(types, seconds: float):
-    ns = int(round(float(seconds) * 1e9))
-    return types["builtin_interfaces/msg/Duration"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return _ns(types, "Duration", seconds)
 
 
 def _header(types, seconds: float, frame_id: str = ""):
@@ -117,9 +120,13 @@ def joint_state(cmd, joint_names, stamp: float = 0.0, frame_id: str = "", types=
     """
     q = np.asarray(cmd.q, dtype=np.float64)
     names = _names(joint_names, len(q), "joint_state")
-    types = (types or typestore()).types
-    return types[JOINT_STATE](header=_header(types, _check_stamp(stamp, "joint_state"), frame_id), name=names,
-                              position=q.copy(), velocity=np.asarray(cmd.qd, dtype=np.float64).copy(),
+    return _joint_state((types or typestore()).types, _check_stamp(stamp, "joint_state"), names, q, cmd.qd,
+                        frame_id)
+
+
+def _joint_state(types, stamp: float, names: list[str], q, qd, frame_id: str = ""):
+    return types[JOINT_STATE](header=_header(types, stamp, frame_id), name=names,
+                              position=np.array(q, dtype=np.float64), velocity=np.array(qd, dtype=np.float64),
                               effort=np.zeros(0))
 
 
@@ -134,11 +141,11 @@ def _point(types, xyz):
 
 def _marker(types, stamp: float, frame_id: str, ident: int, action: int, kind: int = 0, points=(), diameter=0.0,
             color=(0.0, 0.0, 0.0, 0.0), lifetime: float = 0.0, colors=()):
-    m = types["visualization_msgs/msg/Marker"]
     g = types
     identity = g["geometry_msgs/msg/Pose"](position=_point(g, (0, 0, 0)),
                                            orientation=g["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
-    return m(header=_header(g, stamp, frame_id), ns="forecast", id=ident, type=kind, action=action, pose=identity,
+    return g["visualization_msgs/msg/Marker"](
+             header=_header(g, stamp, frame_id), ns="forecast", id=ident, type=kind, action=action, pose=identity,
              scale=g["geometry_msgs/msg/Vector3"](x=float(diameter), y=float(diameter), z=float(diameter)),
              color=_color(g, *color), lifetime=_duration(g, lifetime), frame_locked=False,
              points=[_point(g, p) for p in points], colors=list(colors), texture_resource="",
@@ -190,32 +197,29 @@ def _hand_message(types, stamp: float, xyz, frame_id: str):
 def _messages(run, robot, motions, names, frame_id: str, forecast_steps: int | None):
     """(topic, seconds, message) of the whole run, in time order within each topic."""
     from .adapter import feasible_rate
+    from .viz.replay import forecast_steps_drawn, plan_start
 
     ts = typestore().types
     t = np.asarray(run["t"], dtype=float)
     q, qd = np.asarray(run["q"], dtype=float), np.asarray(run["qd"], dtype=float)
     for i in range(len(t)):
-        msg = ts[JOINT_STATE](header=_header(ts, t[i]), name=names, position=q[i].copy(), velocity=qd[i].copy(),
-                              effort=np.zeros(0))
-        yield TOPIC_JOINT_STATES, t[i], msg
+        yield TOPIC_JOINT_STATES, t[i], _joint_state(ts, t[i], names, q[i], qd[i])
     for topic, key in ((TOPIC_HAND, "hand_obs"), (TOPIC_HAND_TRUE, "hand")):
         xyz = np.asarray(run[key], dtype=float)
         for k in np.flatnonzero(np.all(np.isfinite(xyz), axis=1)):
             yield topic, t[k], _hand_message(ts, t[k], xyz[k], frame_id)
     rates = [feasible_rate(robot, p) for p in motions]
-    phase, motion = np.asarray(run["phase"], dtype=float), np.asarray(run["motion"], dtype=int)
     replan_t = np.asarray(run["replan_t"], dtype=float)
     for t_j, w, m in zip(replan_t, run["plan_weights"], run["plan_motion"], strict=True):
-        f = min(int(np.searchsorted(t, t_j)), len(t) - 1)
-        z0 = float(phase[f]) if motion[f] == m else 0.0
+        z0 = plan_start(run, t, t_j, int(m))
         if 0 <= m < len(motions) and z0 < 1.0:
             yield TOPIC_PLAN, t_j, _plan_message(ts, t_j, motions[int(m)], np.asarray(w, dtype=float), z0,
                                                  rates[int(m)], names)
     period = float(np.median(np.diff(replan_t))) if len(replan_t) > 1 else 0.05
     radii = list(run.header.get("forecast_radii") or [run.header.get("forecast_radius", 0.05)])
     points = run["prediction_points"]
-    if forecast_steps is not None and points.ndim == 4 and points.shape[1] > forecast_steps:
-        points = points[:, np.unique(np.rint(np.linspace(0, points.shape[1] - 1, forecast_steps)).astype(int))]
+    if points.ndim == 4:
+        points = points[:, forecast_steps_drawn(points.shape[1], forecast_steps)]
     for j, t_j in enumerate(replan_t):
         hold = min(float(replan_t[j + 1] - t_j) if j + 1 < len(replan_t) else np.inf, FORECAST_HOLD * period)
         yield TOPIC_FORECAST, t_j, forecast_markers(ts, t_j, points[j], radii, hold, frame_id)
@@ -226,17 +230,14 @@ TOPIC_TYPES = {TOPIC_JOINT_STATES: JOINT_STATE, TOPIC_PLAN: JOINT_TRAJECTORY, TO
 
 
 def _check_run(run, robot) -> None:
-    n = len(run["t"])
-    for key, width in (("q", robot.nq), ("qd", robot.nq), ("hand", 3), ("hand_obs", 3)):
-        if np.shape(run[key]) != (n, width):
-            raise RunFileError(f"run {key} has shape {np.shape(run[key])}, robot {robot.name} needs {(n, width)}")
+    """The run fits the robot and its clocks can stamp messages (ROS time is >= 0)."""
+    from .viz.replay import check_shapes
+
+    check_shapes(run, robot)
     for key in ("t", "replan_t"):
         t = np.asarray(run[key], dtype=float)
         if len(t) and (not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) < 0)):
             raise RunFileError(f"run {key} must be finite, >= 0 and non-decreasing to stamp messages with it")
-    points = np.shape(run["prediction_points"])
-    if len(run["replan_t"]) and (len(points) != 4 or points[-1] != 3):
-        raise RunFileError(f"run prediction_points must be (replans, steps, points, 3), got {points}")
 
 
 def export_run(run, path, *, joint_names=None, frame_id: str = "world",

@@ -151,20 +151,33 @@ def _replan_windows(replan_t: np.ndarray, t_end: float) -> tuple[np.ndarray, np.
     return replan_t, np.minimum(ends, t_end)
 
 
+def forecast_steps_drawn(n_steps: int, forecast_steps: int | None) -> np.ndarray:
+    """Indices of the ``forecast_steps`` recorded forecast steps (of ``n_steps``) that are
+    drawn or exported, evenly spread from now to the horizon (all of them for None)."""
+    if forecast_steps is None or n_steps <= forecast_steps:
+        return np.arange(n_steps)
+    return np.unique(np.rint(np.linspace(0, n_steps - 1, forecast_steps)).astype(int))
+
+
+def plan_start(run: Run, t_all: np.ndarray, t_i: float, m: int) -> float:
+    """The phase a plan of motion ``m`` taken over at ``t_i`` starts from: the run's phase
+    at that step if motion ``m`` was running then, else 0 (the motion's start)."""
+    f = min(int(np.searchsorted(t_all, t_i)), len(t_all) - 1)
+    return float(run["phase"][f]) if int(run["motion"][f]) == m else 0.0
+
+
 def _particles(points: np.ndarray, forecast_steps: int | None) -> np.ndarray:
     pts = np.asarray(points, dtype=float)
-    if pts.ndim == 3 and forecast_steps is not None and len(pts) > forecast_steps:
-        pts = pts[np.unique(np.rint(np.linspace(0, len(pts) - 1, forecast_steps)).astype(int))]
+    if pts.ndim == 3:
+        pts = pts[forecast_steps_drawn(len(pts), forecast_steps)]
     pts = pts.reshape(-1, 3)
     return pts[np.all(np.isfinite(pts), axis=1)]
 
 
 def _plans(run: Run, motions, t_all: np.ndarray) -> list:
     out = []
-    phase, motion = np.asarray(run["phase"], dtype=float), np.asarray(run["motion"], dtype=int)
     for t_i, w, m in zip(run["replan_t"], run["plan_weights"], run["plan_motion"], strict=True):
-        f = min(int(np.searchsorted(t_all, t_i)), len(t_all) - 1)
-        z0 = phase[f] if motion[f] == m else 0.0
+        z0 = plan_start(run, t_all, t_i, int(m))
         if z0 >= 0.995 or not 0 <= m < len(motions):
             out.append(None)
             continue
@@ -172,9 +185,11 @@ def _plans(run: Run, motions, t_all: np.ndarray) -> list:
     return out
 
 
-def _check_shapes(run: Run, robot: Robot) -> None:
+def check_shapes(run: Run, robot: Robot) -> None:
+    """The run's arrays fit ``robot``: commands (steps, nq), hands (steps, 3), forecast
+    points (replans, steps, points, 3)."""
     n = len(run["t"])
-    expected = {"q": (n, robot.nq), "hand": (n, 3)}
+    expected = {"q": (n, robot.nq), "qd": (n, robot.nq), "hand": (n, 3), "hand_obs": (n, 3)}
     for key, shape in expected.items():
         if np.shape(run[key]) != shape:
             raise RunFileError(f"run {key} has shape {np.shape(run[key])}, robot {robot.name} needs {shape}")
@@ -185,7 +200,7 @@ def _check_shapes(run: Run, robot: Robot) -> None:
 
 def _setup(run: Run, collision: bool):
     robot = Robot.load(run.header.get("robot", "panda"))
-    _check_shapes(run, robot)
+    check_shapes(run, robot)
     look = Look(hand_radius=float(run.header.get("hand_radius", 0.06)))
     objects = SceneObjects(robot, collision=collision, margin=float(run.header.get("margin", 0.1)), look=look)
     motions = [ProMP.load(p) for p in motion_files(run)]
