@@ -285,9 +285,8 @@ class Adapter:
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
         warm.update(0.0, np.zeros(3))
         warm.update(0.01, np.zeros(3))
-        arm = self.predictor.arm  # the person's arm at a marker frame (compiled single-arm elbow)
-        shoulder, wrist = np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 0.8])
-        arm.elbow(arm.shoulder_for(shoulder, wrist), wrist, arm.swivel)
+        # the person's arm at a marker frame (compiled single-arm spheres)
+        self.predictor.arm.spheres_one(np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 0.8]), 0.5, 0.25)
         if isinstance(self._worker, ProcessWorker):
             decode_reply(encode_result(ReplanResult(0, 0, self.weights, "clear", 0.0, None, None, 0.0)))
 
@@ -605,14 +604,11 @@ class Adapter:
         elbow's uncertainty); the elbow taken to move at half the wrist's speed and the
         shoulder to stay. Computed once per motion-capture frame."""
         if self._person is None:
-            wrist = self.predictor.filter.position
-            arm = self.predictor.arm_now()
+            arm = self.predictor.spheres_now()
             if arm is None:
-                self._person = (wrist[None], np.zeros(1), np.ones(1))
+                self._person = (self.predictor.filter.position[None], np.zeros(1), np.ones(1))
             else:
-                model = self.predictor.arm
-                shoulder, elbow, wrist, error = arm
-                self._person = (model.chain(shoulder, elbow, wrist), model.radii(0.0, error), model.speed_shares)
+                self._person = (arm[0], arm[1], self.predictor.arm.speed_shares)
         return self._person
 
     def _plan_now(self) -> _PlanNow:

@@ -13,7 +13,7 @@ from armadapt.human.arm import ArmModel
 from armadapt.prediction import Prediction
 from armadapt.scene import Scene
 from armadapt.sim.human import SimulatedHuman
-from armadapt.sim.runner import human_params, predictor_arm
+from armadapt.sim.runner import human_params, learn_human, predictor_arm
 
 coordinate = st.floats(-0.6, 0.6, allow_nan=False)
 
@@ -312,3 +312,39 @@ def test_one_arm_is_computed_as_many_arms_are():
             assert np.allclose(model.elbow(s, w, swivel), model.elbow(s[None], w[None], swivel)[0], atol=1e-12)
             rho = model._circle(s[None], w[None])[2][0]
             assert model.elbow_error(s, w) == pytest.approx(rho * model.swivel_std, abs=1e-12)
+
+
+def test_one_arm_s_spheres_are_its_chain_and_radii():
+    """The compiled spheres of one arm (the control cycle's, every motion-capture frame)
+    are the vectorised chain and radii of the leaning shoulder, its elbow and the wrist,
+    with the elbow error taken at the shoulder as given: wrists near, far out of reach,
+    straight above, either side, any swivel and spread."""
+    rng = np.random.default_rng(5)
+    for model in (ArmModel(), ArmModel(side=-1.0, upper=0.33, forearm=0.25, n_forearm=2, n_upper=4)):
+        for k in range(300):
+            s = rng.uniform(-1, 1, 3)
+            w = s + rng.standard_normal(3) * rng.choice([0.01, 0.3, 1.0])
+            if k % 50 == 0:
+                w = s + np.array([0.0, 0.0, 0.4])
+            swivel, std, hand = rng.uniform(-1.5, 1.5), rng.uniform(0.0, 0.5), rng.uniform(0.0, 0.1)
+            leaned = model.shoulder_for(s[None], w[None])[0]
+            elbow = model.elbow(leaned[None], w[None], swivel)[0]
+            centres, radii = model.spheres_one(s, w, swivel, std, hand)
+            assert np.allclose(centres, model.chain(leaned, elbow, w), rtol=0, atol=1e-12)
+            assert np.allclose(radii, model.radii(hand, model.elbow_error(s, w, std)), rtol=0, atol=1e-12)
+    with pytest.raises(ArmadaptError, match=r"shape \(2,\)"):
+        ArmModel().spheres_one([0.0, 0.0], [0.0, 0.0, 1.0], 0.0, 0.1)
+
+
+def test_the_predictor_s_spheres_now_are_its_arm_now():
+    """``spheres_now`` is ``arm_now`` chained and covered, tracked elbow or not."""
+    scene = Scene.load("pick_place")
+    predictor = learn_human(scene, 0)
+    model = predictor.arm
+    wrist = np.array([0.45, 0.25, 0.25])
+    for t, elbow in ((100.0, None), (100.01, wrist + [0.1, 0.2, -0.1])):
+        predictor.observe(t, wrist, elbow=elbow, shoulder=None if elbow is None else wrist + [0.3, 0.1, 0.2])
+        shoulder, elbow_now, wrist_now, error = predictor.arm_now()
+        centres, radii = predictor.spheres_now()
+        assert np.allclose(centres, model.chain(shoulder, elbow_now, wrist_now), atol=1e-12)
+        assert np.allclose(radii, model.radii(0.0, error), atol=1e-12)

@@ -115,14 +115,15 @@ class ArmModel:
         off = e - s
         return float(math.atan2(float(off @ b) * self.side, float(off @ n)))
 
-    def elbow_error(self, shoulder, wrist) -> float:
+    def elbow_error(self, shoulder, wrist, swivel_std: float | None = None) -> float:
         """About how far (m, one standard deviation) an estimated elbow may be off: its
-        circle's radius times the swivel's spread."""
+        circle's radius times the swivel's spread (rad; the model's unless given)."""
         d = math.dist(np.asarray(shoulder, dtype=float).tolist(), np.asarray(wrist, dtype=float).tolist())
         l1, l2 = self.upper, self.forearm
         d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
         a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
-        return math.sqrt(max(l1 * l1 - a * a, 0.0)) * self.swivel_std  # the circle's radius (see _circle)
+        std = self.swivel_std if swivel_std is None else swivel_std
+        return math.sqrt(max(l1 * l1 - a * a, 0.0)) * std  # the circle's radius (see _circle)
 
     def chain(self, shoulder, elbow, wrist) -> np.ndarray:
         """Sphere centres (..., P, 3): the wrist, then the forearm's and the upper arm's
@@ -133,13 +134,32 @@ class ArmModel:
         upper = e[..., None, :] + tu[:, None] * (s - e)[..., None, :]
         return np.concatenate([w[..., None, :], fore, upper], axis=-2)
 
+    def spheres_one(self, shoulder, wrist, swivel: float, swivel_std: float, hand_radius: float = 0.0,
+                    sigmas: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+        """Sphere centres (P, 3) and radii (P,) of one arm now, in one compiled call (the
+        control cycle's, at every motion-capture frame): ``chain(shoulder_for(S, W), E,
+        W)`` with the elbow ``E`` at ``swivel`` and ``radii(hand_radius, e)`` with the
+        elbow error ``e = elbow_error(S, W, swivel_std)`` (``S`` the shoulder as given)."""
+        s, w = _point(shoulder), _point(wrist)
+        tf, tu = self._pieces
+        centres, radii = np.empty((self.n_parts, 3)), np.empty(self.n_parts)
+        _spheres_one(s, w, float(swivel), float(swivel_std), float(hand_radius), float(sigmas), self.upper,
+                     self.forearm, self.reach, float(self.side), tf, tu, self._covers[0], self._covers[1],
+                     centres, radii)
+        return centres, radii
+
+    @functools.cached_property
+    def _covers(self) -> tuple[float, float]:
+        """The cover radii (m) of one forearm piece and one upper-arm piece."""
+        return (math.hypot(self.forearm_radius, 0.5 * self.forearm / self.n_forearm),
+                math.hypot(self.upper_radius, 0.5 * self.upper / self.n_upper))
+
     def radii(self, hand_radius: float, elbow_error: float = 0.0, sigmas: float = 2.0) -> np.ndarray:
         """(P,) sphere radii: the hand's, then each piece's cover radius grown by
         ``sigmas`` times the elbow's error in proportion to the piece's nearness to the
         elbow (an estimated elbow moves the middle of the arm, not its ends)."""
         tf, tu = self._pieces  # tf: 0 at the wrist, 1 at the elbow; 1 - tu: 1 at the elbow
-        cover_f = math.hypot(self.forearm_radius, 0.5 * self.forearm / self.n_forearm)
-        cover_u = math.hypot(self.upper_radius, 0.5 * self.upper / self.n_upper)
+        cover_f, cover_u = self._covers
         grow = sigmas * max(float(elbow_error), 0.0)
         out = np.empty(self.n_parts)
         out[0] = hand_radius
@@ -198,6 +218,14 @@ class ArmModel:
         return cls(**doc)
 
 
+def _point(p) -> np.ndarray:
+    """A writable contiguous float (3,) copy: what the compiled one-arm kernels take."""
+    out = np.array(p, dtype=float)
+    if out.shape != (3,):
+        raise InputError(f"a shoulder or wrist must be a point (3,), got shape {out.shape}")
+    return out
+
+
 def _norm(v: np.ndarray) -> np.ndarray:
     """``|v|`` over the last axis (np.linalg.norm's overhead dominates for one point: the
     control cycle computes the person's arm at every motion-capture frame)."""
@@ -237,3 +265,32 @@ def _elbow_one(s, w, l1, l2, swivel, side, out):  # pragma: no cover - compiled
     out[0] = s[0] + a * ux + rho * (c * nx + sn * bx)
     out[1] = s[1] + a * uy + rho * (c * ny + sn * by)
     out[2] = s[2] + a * uz + rho * (c * nz + sn * bz)
+
+
+@numba.njit(cache=True, nogil=True)
+def _spheres_one(s, w, swivel, swivel_std, hand_radius, sigmas, l1, l2, reach, side, tf, tu, cover_f, cover_u,
+                 centres, radii):  # pragma: no cover - compiled
+    """:meth:`ArmModel.spheres_one` into ``centres`` (P, 3) and ``radii`` (P,)."""
+    vx, vy, vz = w[0] - s[0], w[1] - s[1], w[2] - s[2]
+    d = math.sqrt(vx * vx + vy * vy + vz * vz)
+    d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
+    a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
+    grow = sigmas * max(math.sqrt(max(l1 * l1 - a * a, 0.0)) * swivel_std, 0.0)  # elbow_error, as given
+    lean = max(d - reach * (l1 + l2), 0.0) / max(d, 1e-9)  # shoulder_for
+    shoulder = np.empty(3)
+    for i in range(3):
+        shoulder[i] = s[i] + (w[i] - s[i]) * lean
+    elbow = np.empty(3)
+    _elbow_one(shoulder, w, l1, l2, swivel, side, elbow)
+    nf = tf.shape[0]
+    radii[0] = hand_radius
+    for i in range(3):
+        centres[0, i] = w[i]
+    for k in range(nf):
+        radii[1 + k] = cover_f + grow * tf[k]
+        for i in range(3):
+            centres[1 + k, i] = w[i] + tf[k] * (elbow[i] - w[i])
+    for k in range(tu.shape[0]):
+        radii[1 + nf + k] = cover_u + grow * (1.0 - tu[k])
+        for i in range(3):
+            centres[1 + nf + k, i] = elbow[i] + tu[k] * (shoulder[i] - elbow[i])

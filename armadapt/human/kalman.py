@@ -155,14 +155,22 @@ def cv_step(x, P, dt, q, r2, z, gate2, measure):  # pragma: no cover - compiled
             P[i + 3, i + 3] += c
     if not measure:
         return False
-    s = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            s[i, j] = P[i, j] + (r2 if i == j else 0.0)
+    # S = P[:3, :3] + R (symmetric positive definite), inverted in closed form (adjugate):
+    # no LAPACK or BLAS call, whose code and buffers a 100 Hz loop would bring back cold
+    s00, s01, s02 = P[0, 0] + r2, P[0, 1], P[0, 2]
+    s11, s12, s22 = P[1, 1] + r2, P[1, 2], P[2, 2] + r2
+    c00, c01, c02 = s11 * s22 - s12 * s12, s02 * s12 - s01 * s22, s01 * s12 - s02 * s11
+    det = s00 * c00 + s01 * c01 + s02 * c02
+    if not det > 0.0:
+        return False
+    s_inv = np.empty((3, 3))
+    s_inv[0, 0], s_inv[0, 1], s_inv[0, 2] = c00 / det, c01 / det, c02 / det
+    s_inv[1, 1], s_inv[1, 2] = (s00 * s22 - s02 * s02) / det, (s01 * s02 - s00 * s12) / det
+    s_inv[2, 2] = (s00 * s11 - s01 * s01) / det
+    s_inv[1, 0], s_inv[2, 0], s_inv[2, 1] = s_inv[0, 1], s_inv[0, 2], s_inv[1, 2]
     y = np.empty(3)
     for i in range(3):
         y[i] = z[i] - x[i, 0]
-    s_inv = np.linalg.inv(s)
     d2 = 0.0
     for i in range(3):
         for j in range(3):
@@ -177,16 +185,19 @@ def cv_step(x, P, dt, q, r2, z, gate2, measure):  # pragma: no cover - compiled
     for i in range(6):
         for j in range(3):
             x[i, 0] += k[i, j] * y[j]
-    ikh = np.eye(6)
-    for i in range(6):
-        for j in range(3):
-            ikh[i, j] -= k[i, j]
-    tmp = ikh @ P
-    new = tmp @ ikh.T
+    # Joseph form with (I - K H) = I minus K in the first three columns:
+    # T = (I - K H) P, then P = T (I - K H)^T + K R K^T
+    t = np.empty((6, 6))
     for i in range(6):
         for j in range(6):
-            acc = 0.0
+            acc = P[i, j]
             for m in range(3):
-                acc += k[i, m] * r2 * k[j, m]
-            P[i, j] = new[i, j] + acc
+                acc -= k[i, m] * P[m, j]
+            t[i, j] = acc
+    for i in range(6):
+        for j in range(6):
+            acc = t[i, j]
+            for m in range(3):
+                acc += k[j, m] * (r2 * k[i, m] - t[i, m])
+            P[i, j] = acc
     return True

@@ -193,13 +193,28 @@ class HumanPredictor:
         shoulder = self.arm.shoulder_for(shoulder, wrist)
         return shoulder, self.arm.elbow(shoulder, wrist, swivel), wrist, error
 
+    def spheres_now(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The filtered arm now as sphere centres (P, 3) and radii (P,) (the hand's radius
+        0: a point), in one compiled call (:meth:`ArmModel.spheres_one`): what
+        :meth:`arm_now` gives, chained and covered; None without a shoulder."""
+        shoulder = self.shoulder_now()
+        if shoulder is None or not self.filter.initialized:
+            return None
+        swivel, std = self._swivel_spread(self._last_t)
+        return self.arm.spheres_one(shoulder, self.filter.position, swivel, std)
+
     def _swivel(self, t: float, shoulder, wrist) -> tuple[float, float]:
         """(swivel in rad, elbow error in m): measured if the elbow was seen lately, else
         the model's natural swivel with its spread."""
+        swivel, std = self._swivel_spread(t)
+        return swivel, self.arm.elbow_error(shoulder, wrist, std)
+
+    def _swivel_spread(self, t: float) -> tuple[float, float]:
+        """(swivel, its spread) in rad: measured if the elbow was seen lately (spread
+        ``TRACKED_SWIVEL_STD``), else the model's natural swivel and spread."""
         if self._swivel_seen is not None and t - self._swivel_seen[0] <= MARKER_STALE:
-            return self._swivel_seen[1], self.arm.elbow_error(shoulder, wrist) * TRACKED_SWIVEL_STD \
-                / self.arm.swivel_std
-        return self.arm.swivel, self.arm.elbow_error(shoulder, wrist)
+            return self._swivel_seen[1], TRACKED_SWIVEL_STD
+        return self.arm.swivel, self.arm.swivel_std
 
     def _on_arrival(self, event: Arrival) -> None:
         gid = self._ids[event.goal] if event.goal is not None and event.goal < len(self._ids) else None
