@@ -246,6 +246,7 @@ class Adapter:
         self._phase_otg: dict[float, ruckig.Ruckig] = {}
         self._phase_in, self._phase_out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
         self._phase_in.control_interface = ruckig.ControlInterface.Velocity
+        self._phase_in.target_acceleration, self._phase_in.max_velocity = [0.0], [1e6]
         # state
         self.motion, self.phase, self.rate, self.rate_dot = 0, 0.0, 0.0, 0.0
         self.weights = motions[0].mu_w.copy()
@@ -475,7 +476,7 @@ class Adapter:
         self._request_id += 1
         period = self.next_replan - self._t  # to the hand-over
         a_z, _ = self._phase_limits()
-        rate = float(np.clip(desired, self.rate - a_z * period, self.rate + a_z * period))
+        rate = min(max(desired, self.rate - a_z * period), self.rate + a_z * period)
         request = ReplanRequest(
             self._request_id, self._epoch, self.motion, min(self.phase + 0.5 * (self.rate + rate) * period, 1.0),
             rate, self._t + period, self._nominal(), self.weights.copy(), self.goal,
@@ -653,15 +654,14 @@ class Adapter:
         a_z, j_z = self._phase_limits()
         inp, out = self._phase_in, self._phase_out
         inp.current_position, inp.current_velocity = [self.phase], [self.rate]
-        inp.current_acceleration = [float(np.clip(self.rate_dot, -a_z, a_z))]
-        inp.target_velocity, inp.target_acceleration = [desired], [0.0]
-        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1e6], [a_z], [j_z]
-        key = round(dt, 9)
-        otg = self._phase_otg.get(key)
+        inp.current_acceleration = [min(max(self.rate_dot, -a_z), a_z)]
+        inp.target_velocity = [desired]
+        inp.max_acceleration, inp.max_jerk = [a_z], [j_z]
+        otg = self._phase_otg.get(dt)
         if otg is None:
-            if len(self._phase_otg) > 16:
+            if len(self._phase_otg) > 16:  # a loop whose period keeps changing: keep the cache small
                 self._phase_otg.clear()
-            otg = self._phase_otg[key] = ruckig.Ruckig(1, key)
+            otg = self._phase_otg[dt] = ruckig.Ruckig(1, round(dt, 9))
         if otg.update(inp, out) in (ruckig.Result.Working, ruckig.Result.Finished):
             phase, rate, rate_dot = out.new_position[0], out.new_velocity[0], out.new_acceleration[0]
         else:  # refused: hold the rate
@@ -692,10 +692,8 @@ class Adapter:
             out = self.output.track(dt, q_end, np.zeros(self.robot.nq), np.zeros(self.robot.nq)) if dt > 0 \
                 else self.output.hold()
         else:
-            q, dq, ddq = self._plan_now().state
-            qd = dq * self.rate
-            qdd = ddq * self.rate**2 + dq * self.rate_dot
-            out = self.output.track(dt, q, qd, qdd) if dt > 0 else self.output.hold()
+            q, dq, ddq = self._plan_now().state  # the target moves with the phase: q' r, q'' r^2 + q' r'
+            out = self.output.track(dt, q, dq, ddq, self.rate, self.rate_dot) if dt > 0 else self.output.hold()
             word = self._word(word)
         if out.corrected:
             reasons |= Reason.LIMITED
@@ -738,7 +736,13 @@ def _plan_state(weights, n_joints, centers, h, z, rate, v_lim, a_lim, j_lim,
     joint_state_at(wm, centers, h, z, state)
     dq, ddq = np.abs(state[1]), np.abs(state[2])
     v_cap, a_z, j_z = _phase_caps(dq, ddq, rate, v_lim, a_lim, j_lim)
-    return state, (v_cap, a_z, j_z, np.max(displacement @ dq))
+    path_speed = 0.0  # in loops, not ``displacement @ dq``: no BLAS call in the control cycle
+    for p in range(displacement.shape[0]):
+        acc = 0.0
+        for i in range(n_joints):
+            acc += displacement[p, i] * dq[i]
+        path_speed = max(path_speed, acc)
+    return state, (v_cap, a_z, j_z, path_speed)
 
 
 @numba.njit(cache=True, nogil=True)

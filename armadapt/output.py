@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import ruckig
 
@@ -70,12 +71,23 @@ class JerkLimitedOutput:
         self._limit_lo = np.concatenate([rob.lower, -rob.velocity_limit, -rob.acceleration_limit])
         self._limit_hi = np.concatenate([rob.upper, rob.velocity_limit, rob.acceleration_limit])
         self.reset(q0)
+        # load the compiled per-cycle kernels now, not in the first control cycle
+        _target_state(self.q, self.qd, self.qdd, 1.0, 0.0, self._target_lo, self._target_hi, np.empty(3 * self.nq))
+        _bounded(self._state.copy(), self._limit_lo, self._limit_hi)
 
     def reset(self, q, qd=None, qdd=None) -> None:
         """Start from the state ``(q, qd, qdd)`` (default at rest)."""
-        self.q = np.array(q, dtype=float)
-        self.qd = np.zeros(self.nq) if qd is None else np.array(qd, dtype=float)
-        self.qdd = np.zeros(self.nq) if qdd is None else np.array(qdd, dtype=float)
+        n = self.nq
+        zero = np.zeros(n)
+        self._set(np.concatenate([np.array(q, dtype=float), zero if qd is None else np.array(qd, dtype=float),
+                                  zero if qdd is None else np.array(qdd, dtype=float)]))
+
+    def _set(self, state: np.ndarray) -> None:
+        """The current state (3 nq,) = (q, qd, qdd); ``q``, ``qd``, ``qdd`` are views of it
+        (a new array every cycle: a command handed out never changes)."""
+        n = self.nq
+        self._state = state
+        self.q, self.qd, self.qdd = state[:n], state[n:2 * n], state[2 * n:]
 
     @property
     def at_rest(self) -> bool:
@@ -90,19 +102,23 @@ class JerkLimitedOutput:
             otg = self._otg[key] = ruckig.Ruckig(self.nq, key)
         return otg
 
-    def track(self, dt: float, q, qd, qdd) -> Output:
+    def track(self, dt: float, q, qd, qdd, rate: float = 1.0, rate_dot: float = 0.0) -> Output:
         """Move ``dt`` s toward the target state ``(q, qd, qdd)`` (clipped into the limits);
-        a target that is not finite is never followed: the arm brakes, and says so."""
-        target = np.concatenate([q, qd, qdd])
-        if not np.isfinite(target.sum()):
+        a target that is not finite is never followed: the arm brakes, and says so.
+
+        With ``rate`` and ``rate_dot`` the target is a path's state at a moving phase:
+        ``qd`` and ``qdd`` are then ``dq/dz`` and ``d2q/dz2``, and the target velocity and
+        acceleration ``q' r`` and ``q'' r^2 + q' r'`` (formed in the same compiled call)."""
+        target = np.empty(3 * self.nq)
+        q, qd, qdd = _plain(q), _plain(qd), _plain(qdd)
+        if _target_state(q, qd, qdd, float(rate), float(rate_dot), self._target_lo, self._target_hi, target) < 0:
             cmd = self.brake(dt)
             return Output(cmd.q, cmd.qd, cmd.qdd, corrected=True)
-        np.clip(target, self._target_lo, self._target_hi, out=target)
         n = self.nq
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Position
-        inp.target_position, inp.target_velocity, inp.target_acceleration = (
-            target[:n].tolist(), target[n:2 * n].tolist(), target[2 * n:].tolist())
+        values = target.tolist()
+        inp.target_position, inp.target_velocity, inp.target_acceleration = values[:n], values[n:2 * n], values[2 * n:]
         return self._step(dt)
 
     def brake(self, dt: float) -> Output:
@@ -118,20 +134,21 @@ class JerkLimitedOutput:
         return Output(self.q.copy(), self.qd.copy(), self.qdd.copy())
 
     def _step(self, dt: float) -> Output:
+        n = self.nq
         inp = self._inp
-        inp.current_position = self.q.tolist()
-        inp.current_velocity = self.qd.tolist()
-        inp.current_acceleration = self.qdd.tolist()
+        values = self._state.tolist()
+        inp.current_position, inp.current_velocity = values[:n], values[n:2 * n]
+        inp.current_acceleration = values[2 * n:]
         state = self._solve(dt)
         if state is None:  # Ruckig failed even without synchronisation: brake each joint on its own
-            state = self._fallback_brake(dt)
-        cmd = self._checked(*state)
-        self.q, self.qd, self.qdd = cmd.q, cmd.qd, cmd.qdd
+            state = np.concatenate(self._fallback_brake(dt))
+        cmd = self._checked(state)
+        self._set(state)
         return cmd
 
-    def _solve(self, dt: float):
-        """One Ruckig step; synchronised joints first (a straight path in joint space),
-        independent joints if that has no numerical solution."""
+    def _solve(self, dt: float) -> np.ndarray | None:
+        """One Ruckig step, the new state (3 nq,); synchronised joints first (a straight
+        path in joint space), independent joints if that has no numerical solution."""
         inp, out = self._inp, self._out
         for sync in (ruckig.Synchronization.Time, ruckig.Synchronization.No):
             inp.synchronization = sync
@@ -141,7 +158,7 @@ class JerkLimitedOutput:
                 continue
             if result in (ruckig.Result.Working, ruckig.Result.Finished):
                 inp.synchronization = ruckig.Synchronization.Time
-                return np.array(out.new_position), np.array(out.new_velocity), np.array(out.new_acceleration)
+                return np.array(out.new_position + out.new_velocity + out.new_acceleration)
         inp.synchronization = ruckig.Synchronization.Time
         return None
 
@@ -158,18 +175,53 @@ class JerkLimitedOutput:
         q = self.q + self.qd * dt + 0.5 * self.qdd * dt * dt + jerk * dt**3 / 6.0
         return q, qd, qdd
 
-    def _checked(self, q, qd, qdd) -> Output:
-        """The last line of defence: finite and inside every limit, or corrected and said so."""
+    def _checked(self, state: np.ndarray) -> Output:
+        """The last line of defence, in place on ``state`` (3 nq,): finite and inside every
+        limit, or corrected and said so."""
         n = self.nq
-        state = np.concatenate([q, qd, qdd])
-        corrected = not np.isfinite(state.sum())
-        if corrected:  # never send NaN: hold the last good state
-            state = np.concatenate([self.q, np.zeros(2 * n)])
-        outside = (state < self._limit_lo) | (state > self._limit_hi)
-        if outside.any():
-            np.clip(state, self._limit_lo, self._limit_hi, out=state)
-            corrected = True
-        return Output(state[:n], state[n:2 * n], state[2 * n:], corrected=corrected)
+        found = _bounded(state, self._limit_lo, self._limit_hi)
+        if found < 0:  # never send NaN: hold the last good position, at rest
+            state[:] = 0.0
+            state[:n] = self.q
+        return Output(state[:n], state[n:2 * n], state[2 * n:], corrected=found != 0)
+
+
+def _plain(x) -> np.ndarray:
+    """``x`` as the one array type the compiled kernels are loaded for (float, contiguous,
+    writable): a copy only if it is not one already (another type would be compiled in
+    the control cycle)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 1 and x.flags.c_contiguous \
+            and x.flags.writeable:
+        return x
+    return np.array(x, dtype=float).ravel()
+
+
+@numba.njit(cache=True, nogil=True)
+def _bounded(state, lo, hi):  # pragma: no cover - compiled
+    """-1 if ``state`` holds a value that is not finite (then unchanged); else 1 if it had
+    to be clipped into ``[lo, hi]`` (in place), 0 if it was inside."""
+    for i in range(state.shape[0]):
+        if not np.isfinite(state[i]):
+            return -1
+    found = 0
+    for i in range(state.shape[0]):
+        if state[i] < lo[i]:
+            state[i], found = lo[i], 1
+        elif state[i] > hi[i]:
+            state[i], found = hi[i], 1
+    return found
+
+
+@numba.njit(cache=True, nogil=True)
+def _target_state(q, dq, ddq, rate, rate_dot, lo, hi, out):  # pragma: no cover - compiled
+    """``out`` (3 nq,) = ``(q, dq r, ddq r^2 + dq r')`` clipped into ``[lo, hi]``; -1 if any
+    of it is not finite (see :meth:`JerkLimitedOutput.track`)."""
+    n = q.shape[0]
+    for i in range(n):
+        out[i] = q[i]
+        out[n + i] = dq[i] * rate
+        out[2 * n + i] = ddq[i] * rate * rate + dq[i] * rate_dot
+    return _bounded(out, lo, hi)
 
 
 def limit_ratios(robot, q, dt: float) -> dict[str, float]:

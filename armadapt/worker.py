@@ -215,8 +215,12 @@ class ProcessWorker:
         return self._results.pop(request_id, None)
 
     def health(self, now: float, late_after: float) -> Health:
-        alive = not self._closed and self.process.is_alive()
-        late = self._waiting_since is not None and now - self._waiting_since > late_after
+        """Alive, failed, late. Whether the process lives is asked of the system (a
+        ``waitpid``) only while an answer is outstanding: a worker that has answered every
+        request is alive, and one that died since leaves its next request unanswered."""
+        waiting = self._waiting_since is not None
+        alive = not self._closed and (not waiting or self.process.is_alive())
+        late = waiting and now - self._waiting_since > late_after
         return Health(alive, self._failed, late)
 
     def inject(self, fault: str) -> None:
