@@ -258,3 +258,26 @@ def test_the_taught_motion_from_here_has_the_least_objective(panda, promp, phase
         assert np.allclose(e @ other, target, atol=1e-9)
         assert prob.objective(other) >= floor - 1e-9
     assert prob.reducible(prob.objective(given)) == pytest.approx(max(prob.objective(given) - floor, 0.0))
+
+
+
+def test_the_limit_rows_aim_inside_after_the_executed_sample(panda, promp):
+    """Every limit row after the first sample asks for ``aim`` of room (rad; rad/s for
+    velocities, so ``aim / rate`` in phase units), the first (the executed plan's, which
+    continuity pins) for none: the pads move with the weights, and a step onto the
+    boundary found the next iterate a few micro-radians over it (an SQP run of the
+    crossing bench stalled that way, 4e-6 rad short of feasible, until its budget ran out)."""
+    rate = 1.0 / promp.duration
+    w = promp.mu_w.copy()
+    n = promp.n_basis
+    plain = JointLimits(panda, promp, 0.2, rate, n_samples=32, aim=0.0)
+    w[3 * n:4 * n] += panda.upper[3] - plain.evaluate(w).q[:, 3].max() - 1e-3  # joint 4 near its top
+    aimed = JointLimits(panda, promp, 0.2, rate, n_samples=32, aim=1e-5)
+    trust = np.full(len(w), 10.0)  # every row
+    a, b = plain.rows(plain.evaluate(w), trust), aimed.rows(aimed.evaluate(w), trust)
+    assert np.array_equal(a.A, b.A)
+    n_q = 32 * promp.n_joints  # position rows first, sample-major, then velocity rows
+    sample = np.tile(np.repeat(np.arange(32), promp.n_joints), 2)
+    room = np.where(np.arange(len(a.lo)) < n_q, 1e-5, 1e-5 / rate) * (sample > 0)
+    assert np.allclose(b.lo - a.lo, room, rtol=0, atol=1e-11)
+    assert np.allclose(a.hi - b.hi, room, rtol=0, atol=1e-11)

@@ -11,7 +11,11 @@ so with ``pad_q_i = h^2 / 8 M2_i`` and ``pad_v_i = h^2 / 8 M3_i``, where
 ``M_k,i = sum_n B_k,n |w_in - c_i|`` bounds ``|q_i^(k)|`` on [0, 1]
 (:meth:`~armadapt.RBFBasis.derivative_bound`, ``c_i`` the middle of the joint's weight
 range), the limits hold on the continuous plan. The rows are exact (linear in ``w``);
-the pads are taken at the iterate and re-checked at the next one.
+the pads are taken at the iterate and re-checked at the next one. Since they move with
+the weights, the rows aim ``aim`` inside (rad, rad/s) at every sample after the first
+(the first is the executed plan's, pinned by continuity): a step that lands on the
+boundary would find the next iterate's pads a few micro-radians over it, an SQP run
+stuck just short of feasible.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ class JointLimits:
     name = "limits"
 
     def __init__(self, robot, promp, phase: float, phase_rate: float, n_samples: int = 64, pad: float = 1e-3,
-                 tolerance: float = 1e-6):
+                 tolerance: float = 1e-6, aim: float = 1e-5):
         self.promp, self.nq = promp, promp.n_joints
         self.z = span(float(phase), max(int(n_samples), 2))
         self.h = float(self.z[1] - self.z[0])
@@ -55,6 +59,9 @@ class JointLimits:
         self.v_max = robot.velocity_limit / self.rate * (1.0 - 1e-3)  # rad per unit phase
         self.tolerance = float(tolerance)  # what the QP's own accuracy may leave over
         self._dreach = np.abs(self.dphi).sum(axis=1)  # (K,)
+        inside = np.full((len(self.z), self.nq), float(aim))
+        inside[0] = 0.0  # the executed plan's own sample: continuity holds it where it is
+        self._aim_q, self._aim_v = inside.ravel(), inside.ravel() / self.rate  # rad; rad per unit phase
 
     def _pads(self, wm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         spread = np.abs(wm - 0.5 * (wm.max(axis=1, keepdims=True) + wm.min(axis=1, keepdims=True)))
@@ -100,8 +107,9 @@ class JointLimits:
         a[n_q + np.arange(n_v), idx_v % self.nq] = self.dphi[idx_v // self.nq]
         dq = state.dq.ravel()[idx_v]
         v_rows = v[idx_v % self.nq]
-        low = np.concatenate([-below.ravel()[idx_q], -v_rows - dq])
-        high = np.concatenate([above.ravel()[idx_q], v_rows - dq])
+        aim_q, aim_v = self._aim_q[idx_q], self._aim_v[idx_v]
+        low = np.concatenate([aim_q - below.ravel()[idx_q], aim_v - v_rows - dq])
+        high = np.concatenate([above.ravel()[idx_q] - aim_q, v_rows - dq - aim_v])
         return Rows(a.reshape(n_q + n_v, self.nq * self.promp.n_basis), low, high, "hard")
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
