@@ -361,3 +361,56 @@ def test_a_step_the_linearisation_itself_cannot_improve_is_a_stall():
     assert not _stationary(unsafe, Step(np.full(3, 0.3), 0.0195, 3), trust)  # held back by the box
     assert not _stationary(_evaluation(), Step(np.zeros(3), 0.0, 3), trust)  # safe
     assert not _stationary(_evaluation(clearance=0.02, limits=0.05), Step(np.zeros(3), 0.02, 3), trust)
+
+
+def test_stalled_runs_agree_on_one_obstruction():
+    """Two stalled runs agree when one body is stuck in the same or the next window, as
+    deep within ``AGREE`` (a share) of each other."""
+    from armadapt.adapt.spatial import AGREE, _agree
+
+    assert _agree([(12, 8, -0.20), (13, 8, -0.21)])
+    assert _agree([(5, 1, -0.05), (20, 8, -0.3), (5, 1, -0.05 * (1 - 0.9 * AGREE))])
+    assert not _agree([(12, 8, -0.20), (12, 7, -0.20)])  # another body
+    assert not _agree([(12, 8, -0.20), (14, 8, -0.20)])  # two windows apart
+    assert not _agree([(12, 8, -0.20), (12, 8, -0.20 * (1 - 1.1 * AGREE))])  # not as deep
+    assert not _agree([(12, 8, -0.20)])
+
+
+def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch):
+    """On the crossing bench's replans (the shipped motion, hands reaching across it),
+    every search that two stalled starts ended early (34 of 248) finds no safe plan either
+    when all its starts are run, with twenty times the budget: the rule saves time and
+    loses nothing the search could have found. (With five times as many starts, one of
+    the 34 would have been found after 84 iterations: far outside any budget.)"""
+    from armadapt.adapt import spatial
+    from armadapt.bench.crossing import load_motion
+    from armadapt.bench.spatial import replans
+
+    robot, promp = load_motion()
+    ended = []
+    agree = spatial._agree
+
+    def recording(stuck):
+        found = agree(stuck)
+        ended.append(found)
+        return found
+
+    monkeypatch.setattr(spatial, "_agree", recording)
+    deformer = SpatialDeformer(robot, promp, **MODELLED)
+    stopped = []
+    solve = deformer.solve
+
+    def watched(phase, weights, prediction, rate):
+        ended.clear()
+        result = solve(phase, weights, prediction, rate)
+        if any(ended):
+            stopped.append((result.status, (phase, np.array(weights), prediction, rate)))
+        return result
+
+    deformer.solve = watched
+    replans(deformer, promp, crossing_scenes(promp, robot, 4, seed=0), np.random.default_rng(0))
+    assert len(stopped) >= 20 and all(status == "infeasible" for status, _ in stopped)
+    monkeypatch.setattr(spatial, "_agree", lambda stuck: False)
+    patient = SpatialDeformer(robot, promp, time_budget=0.2, **MODELLED)
+    for _, (phase, weights, prediction, rate) in stopped:
+        assert patient.solve(phase, weights, prediction, rate).status != "deformed"
