@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import armadapt as aa
 
@@ -91,3 +92,12 @@ def test_the_control_loop_example_ships_and_runs():
     out = subprocess.run([sys.executable, "-m", "armadapt.examples.control_loop", "--rate", "100", "--seconds", "2",
                           "--fast"], capture_output=True, text=True, check=True, timeout=300).stdout
     assert "200 cycles at 100 Hz" in out and "largest ratio to the limits" in out
+
+
+def test_the_control_loop_example_runs_from_tools_at_1khz():
+    """``tools/control_loop_example.py --rate 1000`` (the name the issue gives it) runs the
+    same loop: 1 kHz commands, markers at 100 Hz, its cycle statistics printed."""
+    script = Path(__file__).resolve().parents[1] / "tools" / "control_loop_example.py"
+    out = subprocess.run([sys.executable, str(script), "--rate", "1000", "--seconds", "1", "--fast"],
+                         capture_output=True, text=True, check=True, timeout=300).stdout
+    assert "1000 cycles at 1000 Hz" in out and "overran" in out and "largest ratio to the limits" in out
