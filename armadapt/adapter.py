@@ -651,6 +651,9 @@ class Adapter:
         velocity control): speeding up, slowing down and stopping alike."""
         if dt <= 0:
             return
+        if desired == self.rate and self.rate_dot == 0.0:  # cruising or at rest: the exact answer, no solve
+            self.phase = min(self.phase + self.rate * dt, 1.0)
+            return
         a_z, j_z = self._phase_limits()
         inp, out = self._phase_in, self._phase_out
         inp.current_position, inp.current_velocity = [self.phase], [self.rate]

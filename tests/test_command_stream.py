@@ -272,3 +272,28 @@ def test_the_worker_runs_on_the_cpus_it_is_given(panda, motions):
         assert os.sched_getaffinity(0) == set(allowed[:1])
     finally:
         pin_to_cpus(allowed)
+
+
+@pytest.mark.parametrize("rate_share", [0.0, 0.5, 1.0])
+def test_a_cruising_phase_advances_as_the_phase_ruckig_would(panda, motions, rate_share):
+    """At its wanted rate with no acceleration (cruising, or at rest) the phase advances by
+    ``rate dt`` without a solve: what the one-joint Ruckig gives for the same state."""
+    import ruckig
+
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "none")
+    adapter.start(0.0)
+    rate = rate_share * adapter._nominal()
+    adapter.phase, adapter.rate, adapter.rate_dot = 0.3, rate, 0.0
+    a_z, j_z = adapter._phase_limits()
+    inp, out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
+    inp.control_interface = ruckig.ControlInterface.Velocity
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.3], [rate], [0.0]
+    inp.target_velocity, inp.target_acceleration = [rate], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1e6], [a_z], [j_z]
+    for dt in (1e-3, 1e-2):
+        assert ruckig.Ruckig(1, dt).update(inp, out) in (ruckig.Result.Working, ruckig.Result.Finished)
+        adapter.phase, adapter.rate, adapter.rate_dot = 0.3, rate, 0.0
+        adapter._advance(rate, dt)
+        assert adapter.phase == pytest.approx(out.new_position[0], abs=1e-12)
+        assert adapter.rate == pytest.approx(out.new_velocity[0], abs=1e-12) and adapter.rate_dot == 0.0
+        assert abs(out.new_acceleration[0]) < 1e-12
