@@ -137,6 +137,16 @@ def _marker(value, name: str) -> np.ndarray:
 RATE_HEADROOM = 0.9  # of the joint limits a motion's taught mean may use at its nominal rate
 
 
+def _owned(weights) -> np.ndarray:
+    """``weights`` as the adapter's own writable contiguous float array: a decoded answer
+    is one already (a view of the reply's private copy) and is kept; anything else is
+    copied."""
+    w = weights
+    if type(w) is np.ndarray and w.dtype == np.float64 and w.ndim == 1 and w.flags.c_contiguous and w.flags.writeable:
+        return w
+    return np.array(w, dtype=float)
+
+
 def feasible_rate(robot, promp, samples: int = 400) -> float:
     """The motion's nominal phase rate (1/s): ``1 / duration``, or lower where the taught
     mean would need more than ``RATE_HEADROOM`` of a joint's velocity limit
@@ -493,8 +503,8 @@ class Adapter:
         self.replan_times.append(result.seconds)
         if result.motion != self.motion:
             return
-        if result.weights is not None and np.all(np.isfinite(result.weights)):
-            self.weights = np.array(result.weights)  # writable, contiguous: what the compiled kernels take
+        if result.weights is not None and math.isfinite(float(np.sum(result.weights))):  # NaN, inf or absurd: refused
+            self.weights = _owned(result.weights)  # writable, contiguous: what the compiled kernels take
             self.plan_status = result.status or self.plan_status
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"

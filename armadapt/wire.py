@@ -73,12 +73,13 @@ class _Reader:
 
     def __init__(self, payload, tag: float):
         self.data = np.frombuffer(payload, dtype=np.float64).copy()
-        if not len(self.data) or self.data[0] != tag:
+        self.values = self.data.tolist()  # the scalars as Python floats: one conversion, not one each
+        if not self.values or self.values[0] != tag:
             raise ArmadaptError(f"a mailbox message is not what was expected (tag {tag})")
         self.at = 1
 
     def num(self) -> float:
-        value = float(self.data[self.at])
+        value = self.values[self.at]
         self.at += 1
         return value
 
