@@ -68,7 +68,7 @@ from .basis import joint_state_at
 from .errors import ArmadaptError, InputError
 from .human.kalman import HandFilter
 from .obstacle import ObstacleSet
-from .output import JerkLimitedOutput
+from .output import JerkLimitedOutput, kernel_vector
 from .promp import ProMP
 from .replan import Replanner, ReplanRequest, ReplanResult
 from .status import Reason, Status, Word
@@ -135,16 +135,6 @@ def _marker(value, name: str) -> np.ndarray:
 
 
 RATE_HEADROOM = 0.9  # of the joint limits a motion's taught mean may use at its nominal rate
-
-
-def _owned(weights) -> np.ndarray:
-    """``weights`` as the adapter's own writable contiguous float array: a decoded answer
-    is one already (a view of the reply's private copy) and is kept; anything else is
-    copied."""
-    w = weights
-    if type(w) is np.ndarray and w.dtype == np.float64 and w.ndim == 1 and w.flags.c_contiguous and w.flags.writeable:
-        return w
-    return np.array(w, dtype=float)
 
 
 def feasible_rate(robot, promp, samples: int = 400) -> float:
@@ -504,7 +494,7 @@ class Adapter:
         if result.motion != self.motion:
             return
         if result.weights is not None and math.isfinite(float(np.sum(result.weights))):  # NaN, inf or absurd: refused
-            self.weights = _owned(result.weights)  # writable, contiguous: what the compiled kernels take
+            self.weights = kernel_vector(result.weights)  # a decoded plan is already the adapter's own copy
             self.plan_status = result.status or self.plan_status
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"

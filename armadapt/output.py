@@ -110,7 +110,7 @@ class JerkLimitedOutput:
         ``qd`` and ``qdd`` are then ``dq/dz`` and ``d2q/dz2``, and the target velocity and
         acceleration ``q' r`` and ``q'' r^2 + q' r'`` (formed in the same compiled call)."""
         target = np.empty(3 * self.nq)
-        q, qd, qdd = _plain(q), _plain(qd), _plain(qdd)
+        q, qd, qdd = kernel_vector(q), kernel_vector(qd), kernel_vector(qdd)
         if _target_state(q, qd, qdd, float(rate), float(rate_dot), self._target_lo, self._target_hi, target) < 0:
             cmd = self.brake(dt)
             return Output(cmd.q, cmd.qd, cmd.qdd, corrected=True)
@@ -186,10 +186,10 @@ class JerkLimitedOutput:
         return Output(state[:n], state[n:2 * n], state[2 * n:], corrected=found != 0)
 
 
-def _plain(x) -> np.ndarray:
-    """``x`` as the one array type the compiled kernels are loaded for (float, contiguous,
-    writable): a copy only if it is not one already (another type would be compiled in
-    the control cycle)."""
+def kernel_vector(x) -> np.ndarray:
+    """``x`` as the one vector type the compiled kernels are loaded for (float, 1-D,
+    contiguous, writable): ``x`` itself if it is one already, else a copy (another type
+    would be compiled in the control cycle)."""
     if type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 1 and x.flags.c_contiguous \
             and x.flags.writeable:
         return x
