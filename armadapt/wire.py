@@ -5,9 +5,10 @@ classes and rebuilding small numpy arrays one by one (~0.1 ms a message on a bus
 2-core machine). A :class:`~armadapt.replan.ReplanRequest` and a
 :class:`~armadapt.replan.ReplanResult` are only numbers, so they travel as one float64
 array each: a tag, then their fields in a fixed order, every array preceded by its
-length. Decoding slices views out of the received bytes (read-only, immutable
-snapshots) in a few microseconds. Strings come from small fixed vocabularies and
-travel as their index; None as NaN or as a length of -1.
+length. Decoding copies the received bytes once and slices its arrays out of that
+copy (writable: numba treats read-only arrays as another type) in a few microseconds.
+Strings come from small fixed vocabularies and travel as their index; None as NaN or
+as a length of -1.
 
 A result's forecast does not travel here (the worker publishes it separately, see
 :meth:`~armadapt.worker.ProcessWorker.latest_prediction`); errors travel pickled,
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import math
 import pickle
+from array import array
 
 import numpy as np
 
@@ -36,33 +38,26 @@ _ARM = tuple(ArmModel.__dataclass_fields__)
 
 
 class _Writer:
-    """Collects numbers and arrays into one float64 array."""
+    """Collects numbers and arrays into one float64 array (as one list of Python floats,
+    packed once: no numpy call per field)."""
 
     def __init__(self, tag: float):
-        self.parts: list = [np.array([tag])]
-        self.scalars: list[float] = []
+        self.values: list[float] = [tag]
 
     def num(self, *values: float) -> None:
-        self.scalars.extend(values)
+        self.values.extend(values)
 
     def arr(self, a) -> None:
         """An array (flattened) after its length; None as length -1."""
         if a is None:
-            self.num(-1.0)
+            self.values.append(-1.0)
             return
-        a = np.asarray(a, dtype=float).reshape(-1)
-        self.num(float(len(a)))
-        self._flush()
-        self.parts.append(a)
-
-    def _flush(self) -> None:
-        if self.scalars:
-            self.parts.append(np.array(self.scalars))
-            self.scalars = []
+        flat = np.asarray(a, dtype=float).ravel().tolist()
+        self.values.append(float(len(flat)))
+        self.values.extend(flat)
 
     def bytes(self) -> bytes:
-        self._flush()
-        return np.concatenate(self.parts).tobytes()
+        return array("d", self.values).tobytes()
 
 
 class _Reader:
