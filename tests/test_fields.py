@@ -70,6 +70,17 @@ def _write_toml(file: Path, doc) -> bool:
     return True
 
 
+def _toml_edited_and_loaded(source: Path, file: Path, data, load):
+    """``source`` (a TOML file) with one drawn field changed, written to ``file`` and
+    given to ``load``: what it loads into, or None (not expressible in TOML, or refused
+    with an error naming the file)."""
+    import tomllib
+
+    if not _write_toml(file, _edited(tomllib.loads(source.read_text()), data, toml=True)):
+        return None
+    return _loaded_or_refused(load, file)
+
+
 def _loaded_or_refused(load, file: Path):
     """What ``load(file)`` gives, or None when it refuses with an error naming the file."""
     try:
@@ -137,13 +148,7 @@ def scene_folder(tmp_path_factory):
           derandomize=True)
 @given(data=st.data())
 def test_a_scene_with_one_field_changed_is_sound_or_refused(scene_folder, data):
-    import tomllib
-
-    doc = tomllib.loads((ROOT / "scenes/pick_place.toml").read_text())
-    file = scene_folder / "s.toml"
-    if not _write_toml(file, _edited(doc, data, toml=True)):
-        return
-    scene = _loaded_or_refused(Scene.load, file)
+    scene = _toml_edited_and_loaded(ROOT / "scenes/pick_place.toml", scene_folder / "s.toml", data, Scene.load)
     if scene is None:
         return
     numbers = [scene.base_yaw, *scene.base_position, *scene.dwell, *np.ravel(list(scene.stations.values()))]
@@ -157,13 +162,8 @@ def test_a_scene_with_one_field_changed_is_sound_or_refused(scene_folder, data):
           derandomize=True)
 @given(data=st.data())
 def test_a_robot_file_with_one_field_changed_is_a_sound_robot_or_refused(tmp_path, data):
-    import tomllib
-
-    doc = tomllib.loads((ROOT / "robots/panda.toml").read_text())
-    file = tmp_path / "r.toml"
-    if not _write_toml(file, _edited(doc, data, toml=True)):
-        return
-    robot = _loaded_or_refused(lambda f: aa.Robot.load(str(f)), file)
+    robot = _toml_edited_and_loaded(ROOT / "robots/panda.toml", tmp_path / "r.toml", data,
+                                    lambda f: aa.Robot.load(str(f)))
     if robot is None:
         return
     for limit in (robot.velocity_limit, robot.acceleration_limit, robot.jerk_limit):
