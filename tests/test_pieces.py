@@ -12,8 +12,8 @@ from armadapt.adapt.continuity import Continuity
 from armadapt.adapt.goal import Goal, demonstrated_tolerance
 from armadapt.adapt.limits import JointLimits
 from armadapt.adapt.path import PathCheck
-from armadapt.adapt.qp import StepQP
-from armadapt.adapt.rows import Rows
+from armadapt.adapt.qp import StepQP, _constraint_matrix
+from armadapt.adapt.rows import JointRows, Rows
 from armadapt.adapt.spatial import SpatialDeformer
 
 STEP = 1e-6  # rad, finite-difference step
@@ -281,3 +281,79 @@ def test_the_limit_rows_aim_inside_after_the_executed_sample(panda, promp):
     room = np.where(np.arange(len(a.lo)) < n_q, 1e-5, 1e-5 / rate) * (sample > 0)
     assert np.allclose(b.lo - a.lo, room, rtol=0, atol=1e-11)
     assert np.allclose(a.hi - b.hi, room, rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("exact", [False, True])
+def test_compact_joint_rows_give_the_qp_of_their_dense_rows(seed, exact):
+    """The QP built from :class:`JointRows` (the limits', continuity's and goal's
+    compact form) is the one built from their dense rows: same matrix, bounds and
+    step, with inactive weights, soft rows beside them and bounds the iterate breaks."""
+    rng = np.random.default_rng(seed)
+    n_joints, n_basis = 3, 5
+    n = n_joints * n_basis
+    compact = JointRows(rng.standard_normal((9, n_basis)), rng.integers(0, n_joints, 9), n_joints,
+                        rng.uniform(-1.0, 0.3, 9), rng.uniform(-0.2, 1.0, 9))
+    dense = Rows(compact.A, compact.lo, compact.hi, "hard")
+    assert np.count_nonzero(compact.A) == 9 * n_basis
+    soft = Rows(rng.standard_normal((4, n)), rng.uniform(-0.3, 0.5, 4), np.full(4, np.inf), "soft")
+    grad, trust = rng.standard_normal(n), rng.uniform(0.2, 0.8, n)
+    active = rng.uniform(size=n) > 0.2
+    qp = StepQP(2.0 * np.eye(n), np.full(n, 0.5))
+    steps = [qp.solve(grad, [piece, soft], trust, active, 1.0, exact=exact) for piece in (compact, dense)]
+    assert (steps[0] is None) == (steps[1] is None)
+    if steps[0] is not None:
+        assert np.allclose(steps[0].dw, steps[1].dw, rtol=0, atol=1e-12)
+        assert steps[0].tau == pytest.approx(steps[1].tau, abs=1e-12)
+        assert np.all(steps[0].dw[~active] == 0.0)
+    cols = np.flatnonzero(active)
+    built = [_constraint_matrix([soft, piece], cols, n, np.full(len(cols), 0.5)) for piece in (compact, dense)]
+    for a, b in zip(*built):
+        assert np.array_equal(a, b)
+
+
+def test_the_limit_and_goal_rows_are_compact_and_match_their_constraints(panda, promp):
+    """The pieces linear in ``w`` emit :class:`JointRows` whose dense form is the
+    gradient of their own ``constraint`` (the rows the SLSQP reference uses)."""
+    rate = 1.0 / promp.duration
+    w = _perturbed(promp, 3)
+    goal = promp.mean([1.0])[0]
+    pieces = [Continuity(promp, 0.3, w, rate),
+              Goal(promp, goal, demonstrated_tolerance(panda, promp, goal), np.full(promp.n_joints, 0.05))]
+    for piece in pieces:
+        rows = piece.rows(piece.evaluate(w), np.full(len(w), 1.0))
+        assert isinstance(rows, JointRows)
+        _, gradient = piece.constraint(w)
+        assert np.array_equal(rows.A, -gradient[: len(rows)])  # g = tol - (A w - e): its rows are -A
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_compiled_limit_state_and_rows_are_the_definitions(panda, promp, seed):
+    """:meth:`JointLimits.evaluate` and ``rows`` (compiled) against the definitions in
+    numpy: positions and velocities on the grid from :meth:`ProMP.trajectory`, the
+    violation from the batched ``violations``, and each row's selection and bounds."""
+    rate = 1.0 / promp.duration
+    piece = JointLimits(panda, promp, 0.1 * seed, rate, n_samples=40)
+    w = _perturbed(promp, seed, 0.6)  # far enough out to break some limits
+    state = piece.evaluate(w)
+    assert np.allclose(state.q, promp.trajectory(w, piece.z), rtol=0, atol=1e-12)
+    assert np.allclose(state.dq, promp.trajectory(w, piece.z, 1), rtol=0, atol=1e-12)
+    assert state.violation == pytest.approx(piece.violations(w[None])[0], abs=1e-12)
+    trust = np.random.default_rng(seed).uniform(0.0, 0.3, len(w))
+    rows = piece.rows(state, trust)
+    step = trust.reshape(promp.n_joints, -1).max(axis=1)
+    below, above = state.q - (piece.lower + state.pad_q), (piece.upper - state.pad_q) - state.q
+    v = piece.v_max - state.pad_v
+    near = np.flatnonzero((below < step) | (above < step))
+    fast = np.flatnonzero(np.abs(state.dq) + np.abs(piece.dphi).sum(axis=1)[:, None] * step > v)
+    assert len(rows) == len(near) + len(fast) > 0
+    k, i = np.concatenate([near, fast]) // promp.n_joints, np.concatenate([near, fast]) % promp.n_joints
+    is_q = np.arange(len(rows)) < len(near)
+    assert np.array_equal(rows.joints, i)
+    assert np.array_equal(rows.basis, np.where(is_q[:, None], piece.phi[k], piece.dphi[k]))
+    aim = np.where(k > 0, 1e-5, 0.0)
+    value = np.where(is_q, state.q[k, i], state.dq[k, i])
+    lo = np.where(is_q, piece.lower[i] + state.pad_q[i] + aim, -v[i] + aim / rate)
+    hi = np.where(is_q, piece.upper[i] - state.pad_q[i] - aim, v[i] - aim / rate)
+    assert np.allclose(rows.lo, lo - value, rtol=0, atol=1e-12)
+    assert np.allclose(rows.hi, hi - value, rtol=0, atol=1e-12)

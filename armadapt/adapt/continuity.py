@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rows import Rows, block_rows
+from .rows import JointRows, block_rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +42,7 @@ class Continuity:
         self.dq_tol = float(velocity_tol) / self.rate
         self.tolerance = float(tolerance)
         self.A = np.vstack([block_rows(self.phi, self.nq), block_rows(self.dphi, self.nq)])
+        self._template = JointRows.blocks(np.vstack([self.phi, self.dphi]), self.nq, np.zeros(0), np.zeros(0))
         self.target = np.concatenate([self.q_now, self.dq_now])
         self.tol = np.concatenate([np.full(self.nq, self.position_tol), np.full(self.nq, self.dq_tol)])
 
@@ -52,9 +53,10 @@ class Continuity:
                    (float(np.max(np.abs(dv))) - self.dq_tol) * self.rate)
         return ContinuityState(dp, dv, max(over - self.tolerance, 0.0))
 
-    def rows(self, state: ContinuityState, trust: np.ndarray) -> Rows:
+    def rows(self, state: ContinuityState, trust: np.ndarray) -> JointRows:
         err = np.concatenate([state.position_error, state.velocity_error])
-        return Rows(self.A, -self.tol - err, self.tol - err, "hard")
+        rows = self._template
+        return JointRows(rows.basis, rows.joints, self.nq, -self.tol - err, self.tol - err)
 
     def equalities(self) -> tuple[np.ndarray, np.ndarray]:
         """``E w = e``: the plans that continue the executed one exactly."""

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from .rows import Rows, block_rows
+from .rows import JointRows, block_rows
 
 REST_SPEED = 0.02  # rad/s: the end speed a motion may keep beyond the taught one's
 
@@ -62,6 +62,7 @@ class Goal:
         self.rest = np.broadcast_to(np.asarray(rest, dtype=float), (self.nq,)).copy()
         self.phi, self.dphi = promp.basis(1.0), promp.basis(1.0, 1)
         self.A = np.vstack([block_rows(self.phi, self.nq), block_rows(self.dphi, self.nq)])
+        self._template = JointRows.blocks(np.vstack([self.phi, self.dphi]), self.nq, np.zeros(0), np.zeros(0))
         self.target = np.concatenate([goal, np.zeros(self.nq)])
         self.tol = np.concatenate([self.tolerance, self.rest])
         self.qp_tolerance = float(tolerance_qp)
@@ -77,9 +78,10 @@ class Goal:
         over = (np.abs(err) - self.tol).max(axis=1)
         return np.maximum(over - self.qp_tolerance, 0.0)
 
-    def rows(self, state: GoalState, trust: np.ndarray) -> Rows:
+    def rows(self, state: GoalState, trust: np.ndarray) -> JointRows:
         err = np.concatenate([state.position_error, state.end_velocity])
-        return Rows(self.A, -self.tol - err, self.tol - err, "hard")
+        rows = self._template
+        return JointRows(rows.basis, rows.joints, self.nq, -self.tol - err, self.tol - err)
 
     def equalities(self) -> tuple[np.ndarray, np.ndarray]:
         """``E w = e``: the plans that end exactly at the goal (the end speed is left to

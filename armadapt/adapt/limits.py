@@ -22,10 +22,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .path import span
-from .rows import Rows, joint_rows, trust_per_joint
+from .rows import JointRows, joint_rows, trust_per_joint
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,17 +64,10 @@ class JointLimits:
         inside[0] = 0.0  # the executed plan's own sample: continuity holds it where it is
         self._aim_q, self._aim_v = inside.ravel(), inside.ravel() / self.rate  # rad; rad per unit phase
 
-    def _pads(self, wm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        spread = np.abs(wm - 0.5 * (wm.max(axis=1, keepdims=True) + wm.min(axis=1, keepdims=True)))
-        scale = self.h**2 / 8.0
-        return scale * (spread @ self.b2), scale * (spread @ self.b3)
-
     def evaluate(self, w, jacobian: bool = False) -> LimitState:
-        wm = self.promp.weight_matrix(w)
-        q, dq = self.phi @ wm.T, self.dphi @ wm.T
-        pad_q, pad_v = self._pads(wm)
-        over = max(float(np.max(self.lower + pad_q - q)), float(np.max(q - self.upper + pad_q)),
-                   float(np.max((np.abs(dq) - self.v_max + pad_v) * self.rate)))
+        wm = np.ascontiguousarray(self.promp.weight_matrix(w))
+        q, dq, pad_q, pad_v, over = _limit_state(self.phi, self.dphi, wm, self.b2, self.b3, self.h**2 / 8.0,
+                                                 self.lower, self.upper, self.v_max, self.rate)
         return LimitState(q, dq, pad_q, pad_v, max(over - self.tolerance, 0.0))
 
     def violations(self, weights: np.ndarray) -> np.ndarray:
@@ -93,24 +87,14 @@ class JointLimits:
         ])
         return np.maximum(over - self.tolerance, 0.0)
 
-    def rows(self, state: LimitState, trust: np.ndarray) -> Rows:
+    def rows(self, state: LimitState, trust: np.ndarray) -> JointRows:
         """The rows a step inside ``trust`` can reach: positions within a joint's largest
         weight step of a limit, velocities within ``sum_n |phi_n'| trust``."""
         step = trust_per_joint(trust, self.nq)
-        below, above = state.q - (self.lower + state.pad_q), (self.upper - state.pad_q) - state.q  # (K, nq)
-        v = self.v_max - state.pad_v
-        idx_q = np.flatnonzero((below < step) | (above < step))  # flat (sample, joint)
-        idx_v = np.flatnonzero(np.abs(state.dq) + self._dreach[:, None] * step[None, :] > v)
-        n_q, n_v = len(idx_q), len(idx_v)
-        a = np.zeros((n_q + n_v, self.nq, self.promp.n_basis))
-        a[np.arange(n_q), idx_q % self.nq] = self.phi[idx_q // self.nq]
-        a[n_q + np.arange(n_v), idx_v % self.nq] = self.dphi[idx_v // self.nq]
-        dq = state.dq.ravel()[idx_v]
-        v_rows = v[idx_v % self.nq]
-        aim_q, aim_v = self._aim_q[idx_q], self._aim_v[idx_v]
-        low = np.concatenate([aim_q - below.ravel()[idx_q], aim_v - v_rows - dq])
-        high = np.concatenate([above.ravel()[idx_q] - aim_q, v_rows - dq - aim_v])
-        return Rows(a.reshape(n_q + n_v, self.nq * self.promp.n_basis), low, high, "hard")
+        basis, joints, low, high = _limit_rows(state.q, state.dq, state.pad_q, state.pad_v, self.lower, self.upper,
+                                               self.v_max, step, self._dreach, self.phi, self.dphi,
+                                               self._aim_q, self._aim_v)
+        return JointRows(basis, joints, self.nq, low, high, "hard")
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
         """Every row as ``g(w) >= 0`` (pads held at ``w``) and its gradient."""
@@ -123,3 +107,72 @@ class JointLimits:
         k = np.repeat(np.arange(len(self.z)), self.nq)
         pos, vel = joint_rows(self.phi[k], i, self.nq), joint_rows(self.dphi[k], i, self.nq)
         return values, np.vstack([pos, -pos, -vel, vel])
+
+
+@numba.njit(cache=True, nogil=True)
+def _limit_state(phi, dphi, wm, b2, b3, scale, lower, upper, v_max, rate):  # pragma: no cover - compiled
+    """``q = phi wm^T``, ``dq = dphi wm^T`` (K, nq), the pads ``scale sum_n b_n |w_in - c_i|``
+    (``c_i`` the middle of joint i's weights) and the largest violation before the
+    tolerance (rad, or rad/s for velocities): :meth:`JointLimits.evaluate`."""
+    n_samples, n_basis = phi.shape
+    nq = wm.shape[0]
+    q, dq = np.empty((n_samples, nq)), np.empty((n_samples, nq))
+    pad_q, pad_v = np.empty(nq), np.empty(nq)
+    over = -np.inf
+    for i in range(nq):
+        middle = 0.5 * (wm[i].max() + wm[i].min())
+        bq, bv = 0.0, 0.0
+        for n in range(n_basis):
+            spread = abs(wm[i, n] - middle)
+            bq += spread * b2[n]
+            bv += spread * b3[n]
+        pad_q[i], pad_v[i] = scale * bq, scale * bv
+        for k in range(n_samples):
+            x, v = 0.0, 0.0
+            for n in range(n_basis):
+                x += phi[k, n] * wm[i, n]
+                v += dphi[k, n] * wm[i, n]
+            q[k, i], dq[k, i] = x, v
+            over = max(over, lower[i] + pad_q[i] - x, x - upper[i] + pad_q[i], (abs(v) - v_max[i] + pad_v[i]) * rate)
+    return q, dq, pad_q, pad_v, over
+
+
+@numba.njit(cache=True, nogil=True)
+def _limit_rows(q, dq, pad_q, pad_v, lower, upper, v_max, step, dreach, phi, dphi, aim_q, aim_v):  # pragma: no cover
+    """:meth:`JointLimits.rows` in compact form: the position rows (sample-major) of the
+    samples within ``step`` of a limit, then the velocity rows within ``dreach step``;
+    each row's basis, joint and bounds on ``basis . dw_joint``."""
+    n_samples, nq = q.shape
+    n_basis = phi.shape[1]
+    position = np.zeros((n_samples, nq), dtype=np.bool_)
+    velocity = np.zeros((n_samples, nq), dtype=np.bool_)
+    count = 0
+    for k in range(n_samples):
+        for i in range(nq):
+            below, above = q[k, i] - (lower[i] + pad_q[i]), (upper[i] - pad_q[i]) - q[k, i]
+            position[k, i] = below < step[i] or above < step[i]
+            velocity[k, i] = abs(dq[k, i]) + dreach[k] * step[i] > v_max[i] - pad_v[i]
+            count += position[k, i] + velocity[k, i]
+    basis = np.empty((count, n_basis))
+    joints = np.empty(count, dtype=np.int64)
+    low, high = np.empty(count), np.empty(count)
+    r = 0
+    for k in range(n_samples):
+        for i in range(nq):
+            if position[k, i]:
+                basis[r] = phi[k]
+                joints[r] = i
+                aim = aim_q[k * nq + i]
+                low[r] = aim - (q[k, i] - (lower[i] + pad_q[i]))
+                high[r] = (upper[i] - pad_q[i]) - q[k, i] - aim
+                r += 1
+    for k in range(n_samples):
+        for i in range(nq):
+            if velocity[k, i]:
+                basis[r] = dphi[k]
+                joints[r] = i
+                aim, v = aim_v[k * nq + i], v_max[i] - pad_v[i]
+                low[r] = aim - v - dq[k, i]
+                high[r] = v - dq[k, i] - aim
+                r += 1
+    return basis, joints, low, high

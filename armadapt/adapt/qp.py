@@ -32,11 +32,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import daqp
+import numba
 import numpy as np
 import proxsuite
 
 from ..errors import InputError
-from .rows import Rows
+from .rows import JointRows, Rows
 
 INF = 1e20
 ENGINES = ("daqp", "proxqp")
@@ -84,22 +85,10 @@ class StepQP:
         cols = np.flatnonzero(active & (trust > 0))
         s = self.scale[cols]
         box = trust[cols] / s
-        soft = [r for r in rows if r.kind == "soft" and len(r)]
-        hard = [r for r in rows if r.kind != "soft" and len(r)]
-        n, m_soft = len(cols), sum(len(r) for r in soft)
-        m_hard = sum(len(r) for r in hard)
-        blocks = soft + hard
-        c = np.empty((m_soft + m_hard, n + 1))
-        if blocks:
-            c[:, :n] = np.vstack([r.A for r in blocks])[:, cols] * s
-            lo = np.concatenate([r.lo for r in blocks])
-            hi = np.concatenate([np.full(len(r), INF) if r.kind == "soft" else r.hi for r in blocks])
-        else:
-            lo, hi = np.empty(0), np.empty(0)
-        c[:m_soft, n] = 1.0
-        c[m_soft:, n] = 0.0
-        if not exact and m_hard:
-            lo[m_soft:], hi[m_soft:] = _reachable(c[m_soft:, :n], lo[m_soft:], hi[m_soft:], box)
+        blocks = [r for r in rows if r.kind == "soft" and len(r)] + [r for r in rows if r.kind != "soft" and len(r)]
+        n, m_soft = len(cols), sum(len(r) for r in blocks if r.kind == "soft")
+        c, lo, hi = _constraint_matrix(blocks, cols, n_all, s)
+        _finish_rows(c, lo, hi, m_soft, box, not exact)
         h = np.zeros((n + 1, n + 1))
         h[:n, :n] = self.h_scaled[cols[:, None], cols]
         h[n, n] = 2.0  # tau enters the price linearly; a unit curvature keeps H definite (2 tau^2 << price tau)
@@ -112,10 +101,6 @@ class StepQP:
             lam = max(float(np.max(np.abs(g[:n]) / (diag * box))) - 1.0, 0.0)
             h[np.arange(n), np.arange(n)] += lam * diag
             box = 2.0 * box
-        norms = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-12)
-        c /= norms[:, None]
-        lo /= norms
-        hi = np.where(hi >= INF, INF, hi / norms)
         solve = self._daqp if self.engine == "daqp" else self._proxqp
         x = solve(h, g, c, lo, hi, np.concatenate([-box, [0.0]]), np.concatenate([box, [max(tau_max, 0.0)]]))
         if x is None:
@@ -161,8 +146,70 @@ class StepQP:
         return qp.results.x.copy(), int(qp.results.info.iter)
 
 
-def _reachable(rows, lo, hi, box):
-    """Bounds that the iterate does not meet yet (``lo > 0`` or ``hi < 0``) ask for at most
-    90 % of what the trust box can give each row on its own; the others are kept."""
-    attainable = 0.9 * (np.abs(rows) @ box)
-    return np.where(lo > 0, np.minimum(lo, attainable), lo), np.where(hi < 0, np.maximum(hi, -attainable), hi)
+def _constraint_matrix(blocks: list, cols: np.ndarray, n_all: int, s: np.ndarray):
+    """``(C, lo, hi)`` of ``blocks`` (soft ones first) in the scaled active variables:
+    ``C[:, :n] = A[:, cols] s``, ``C[:, n]`` = 1 for soft rows (tau), 0 for hard ones; a
+    soft row's ``hi`` is INF. :class:`JointRows` are written from their compact form."""
+    n = len(cols)
+    m = sum(len(r) for r in blocks)
+    c = np.zeros((m, n + 1))
+    lo, hi = np.empty(m), np.empty(m)
+    column = np.full(n_all, -1, dtype=np.int64)
+    column[cols] = np.arange(n)
+    start = 0
+    for r in blocks:
+        stop = start + len(r)
+        if isinstance(r, JointRows):
+            _write_joint_rows(c, start, r.basis, r.joints, column, s)
+        else:
+            c[start:stop, :n] = r.A[:, cols] * s
+        lo[start:stop] = r.lo
+        if r.kind == "soft":
+            c[start:stop, n] = 1.0
+            hi[start:stop] = INF
+        else:
+            hi[start:stop] = r.hi
+        start = stop
+    return c, lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _write_joint_rows(c, start, basis, joints, column, s):  # pragma: no cover - compiled
+    """Row ``start + r`` of ``c`` (zero) gets ``basis[r] s`` in joint ``joints[r]``'s
+    active columns (``column`` maps a weight to its QP column, -1 if inactive)."""
+    n_basis = basis.shape[1]
+    for r in range(basis.shape[0]):
+        first = joints[r] * n_basis
+        for b in range(n_basis):
+            k = column[first + b]
+            if k >= 0:
+                c[start + r, k] = basis[r, b] * s[k]
+
+
+@numba.njit(cache=True, nogil=True)
+def _finish_rows(c, lo, hi, m_soft, box, capped):  # pragma: no cover - compiled
+    """In place, row by row: a hard bound the iterate does not meet yet (``lo > 0`` or
+    ``hi < 0``) asks for at most 90 % of what the trust ``box`` can give that row on its
+    own, ``0.9 sum_j |C_ij| box_j`` (if ``capped``); then the row and its bounds are
+    divided by the row's length (bounds at +-INF stay there)."""
+    m, width = c.shape
+    n = width - 1
+    for i in range(m):
+        length, attainable = 0.0, 0.0
+        for j in range(width):
+            length += c[i, j] * c[i, j]
+        if capped and i >= m_soft:
+            for j in range(n):
+                attainable += abs(c[i, j]) * box[j]
+            attainable *= 0.9
+            if lo[i] > 0.0:
+                lo[i] = min(lo[i], attainable)
+            if hi[i] < 0.0:
+                hi[i] = max(hi[i], -attainable)
+        length = max(np.sqrt(length), 1e-12)
+        for j in range(width):
+            c[i, j] /= length
+        if abs(lo[i]) < INF:
+            lo[i] /= length
+        if abs(hi[i]) < INF:
+            hi[i] /= length

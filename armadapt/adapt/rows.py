@@ -22,6 +22,7 @@ region.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -52,6 +53,40 @@ class Rows:
             return Rows.empty(n, kind)
         return Rows(np.vstack([p.A for p in mine]), np.concatenate([p.lo for p in mine]),
                     np.concatenate([p.hi for p in mine]), kind)
+
+
+@dataclass(frozen=True, eq=False)
+class JointRows:
+    """Rows that each touch one joint's weights: row ``r`` applies ``basis[r]`` (N,) to
+    joint ``joints[r]``'s weights, ``lo_r <= basis[r] . dw_joint <= hi_r``.
+
+    The joint limits, continuity and the goal are all of this form. Kept compact (R x N
+    instead of R x nq N), the QP builds its matrix from them without a dense copy
+    (:mod:`armadapt.adapt.qp`); :attr:`A` is the dense form, for everything else.
+    """
+
+    basis: np.ndarray  # (R, N)
+    joints: np.ndarray  # (R,) int64
+    n_joints: int
+    lo: np.ndarray
+    hi: np.ndarray
+    kind: str = "hard"
+
+    def __len__(self) -> int:
+        return len(self.lo)
+
+    @cached_property
+    def A(self) -> np.ndarray:
+        """The dense rows, (R, n_joints * N)."""
+        return joint_rows(self.basis, self.joints, self.n_joints)
+
+    @classmethod
+    def blocks(cls, basis_rows: np.ndarray, n_joints: int, lo, hi, kind: str = "hard") -> JointRows:
+        """Each of ``basis_rows`` (B, N) applied to every joint in turn: rows ``b n_joints + i``
+        (as :func:`block_rows` stacked)."""
+        basis = np.repeat(np.atleast_2d(basis_rows), n_joints, axis=0)
+        joints = np.tile(np.arange(n_joints, dtype=np.int64), len(np.atleast_2d(basis_rows)))
+        return cls(basis, joints, n_joints, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), kind)
 
 
 def joint_rows(basis_rows: np.ndarray, joints: np.ndarray, n_joints: int) -> np.ndarray:
