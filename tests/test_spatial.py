@@ -364,16 +364,38 @@ def test_a_step_the_linearisation_itself_cannot_improve_is_a_stall():
 
 
 def test_stalled_runs_agree_on_one_obstruction():
-    """Two stalled runs agree when one body is stuck in the same or the next window, as
-    deep within ``AGREE`` (a share) of each other."""
+    """Two stalled runs agree when, in the same or the next window, one body of the arm
+    or one part of the person is where they are stuck, as deep within ``AGREE`` (a
+    share) of each other. Entries: (window, body, part of the person, slack)."""
     from armadapt.adapt.spatial import AGREE, _agree
 
-    assert _agree([(12, 8, -0.20), (13, 8, -0.21)])
-    assert _agree([(5, 1, -0.05), (20, 8, -0.3), (5, 1, -0.05 * (1 - 0.9 * AGREE))])
-    assert not _agree([(12, 8, -0.20), (12, 7, -0.20)])  # another body
-    assert not _agree([(12, 8, -0.20), (14, 8, -0.20)])  # two windows apart
-    assert not _agree([(12, 8, -0.20), (12, 8, -0.20 * (1 - 1.1 * AGREE))])  # not as deep
-    assert not _agree([(12, 8, -0.20)])
+    assert _agree([(12, 8, 0, -0.20), (13, 8, 1, -0.21)])  # one body
+    assert _agree([(12, 8, 2, -0.20), (12, 6, 2, -0.21)])  # one part of the person
+    assert _agree([(5, 1, 0, -0.05), (20, 8, 0, -0.3), (5, 1, 0, -0.05 * (1 - 0.9 * AGREE))])
+    assert not _agree([(12, 8, 0, -0.20), (12, 7, 1, -0.20)])  # another body and part
+    assert not _agree([(12, 8, -1, -0.20), (12, 7, -1, -0.20)])  # another body, parts unknown
+    assert not _agree([(12, 8, 0, -0.20), (14, 8, 0, -0.20)])  # two windows apart
+    assert not _agree([(12, 8, 0, -0.20), (12, 8, 0, -0.20 * (1 - 1.1 * AGREE))])  # not as deep
+    assert not _agree([(12, 8, 0, -0.20)])
+
+
+def test_the_stuck_part_of_the_person_is_the_nearest_spheres(panda, promp):
+    """``_stuck_at`` names the part of the person whose sphere is nearest the deepest
+    violation: a forecast of two parts (a hand on the path, an elbow far off it) is
+    stuck at the hand."""
+    from armadapt.adapt.spatial import _stuck_at
+
+    rate = 1.0 / promp.duration
+    tool = panda.tool_position(promp.mean([0.6])[0])
+    jitter = 0.01 * np.random.default_rng(0).standard_normal((5, 1, 3))
+    points = np.stack([tool, tool + [0.0, 0.0, 2.0]])[None] + jitter  # (particles, parts, 3): hand, far
+    for hand_first in (True, False):
+        spheres = points if hand_first else points[:, ::-1]
+        pred = aa.Prediction.static(spheres, np.array([0.06, 0.06]), horizon=10.0)
+        deformer = SpatialDeformer(panda, promp, **MODELLED)
+        prob = deformer.problem(0.3, promp.mu_w, pred, rate)
+        window, body, part, slack = _stuck_at(prob, prob.evaluate(promp.mu_w))
+        assert slack < 0.0 and part == (0 if hand_first else 1)
 
 
 def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch):
@@ -381,7 +403,7 @@ def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch)
     every search that two stalled starts ended early (34 of 248) finds no safe plan either
     when all its starts are run, with twenty times the budget: the rule saves time and
     loses nothing the search could have found. (With five times as many starts, one of
-    the 34 would have been found after 84 iterations: far outside any budget.)"""
+    the 34 would have been found after 128 iterations: far outside any budget.)"""
     from armadapt.adapt import spatial
     from armadapt.bench.crossing import load_motion
     from armadapt.bench.spatial import replans
@@ -414,3 +436,22 @@ def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch)
     patient = SpatialDeformer(robot, promp, time_budget=0.2, **MODELLED)
     for _, (phase, weights, prediction, rate) in stopped:
         assert patient.solve(phase, weights, prediction, rate).status != "deformed"
+
+
+def test_a_previous_plan_that_is_the_executed_one_is_not_a_second_start(panda, promp):
+    """The previous replan's plan is most often the plan being executed; matched to the
+    goal it differs only within the goal's tolerance and runs where the executed plan's
+    run goes, so it is no second start (two such runs once "agreed" that nothing could be
+    found). A previous plan that differs is a start of its own."""
+    from armadapt.adapt.starts import candidates
+
+    rate = 1.0 / promp.duration
+    tool = panda.tool_position(promp.mean([0.6])[0])
+    pred = aa.Prediction.static(tool, 0.08, horizon=10.0)
+    executed = promp.mu_w + 0.02  # ends off the goal by a little: matching moves it
+    prob = SpatialDeformer(panda, promp, **MODELLED).problem(0.3, executed, pred, rate)
+    ev = prob.evaluate(executed, jacobian=True)
+    names = [name for name, _ in candidates(prob, ev, previous=executed.copy())]
+    assert names[0] == "given" and "previous" not in names and "returned" in names
+    other = promp.demo_weights[0]
+    assert "previous" in [name for name, _ in candidates(prob, ev, previous=other)]

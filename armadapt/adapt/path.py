@@ -159,6 +159,7 @@ class PathCheck:
                         self.centers, self.radii, centre, radius)
         # the spheres of a window come as one group of particles per forecast step and sphere of the arm
         self.groups = SphereGroups(m, centre, radius)
+        self.n_particles, self.n_parts = m, n_parts
 
     # --------------------------------------------------------- evaluation
     def configurations(self, w) -> np.ndarray:

@@ -28,8 +28,8 @@ One replan:
    previous plans, the taught motion, the demonstrations, detours of the joints that
    move the blocked link), ranked cheaply; the SQP runs from the best, then the next,
    until one converges safe or the budget is spent, or two of them have stalled on the
-   same obstruction (the same body, in the same or the next window, about as deep): the
-   person is where no start leads around. The best plan found wins.
+   same obstruction (in the same or the next window, the same body of the arm or the
+   same part of the person, about as deep): the person is where no start leads around. The best plan found wins.
 
 Outcomes (``Deformation.status``): ``"clear"`` (the given weights keep the margin and are
 already optimal: returned unchanged), ``"deformed"`` (new weights: around the person, or
@@ -59,7 +59,7 @@ from .starts import candidates, ranked
 
 GOAL_DEFAULT = "demonstrated"
 STALL = 0.05  # an unsafe run that lowers its violation by less than this share ...
-AGREE = 0.35  # two stalled runs this close in depth (share) at one body and window: one obstruction
+AGREE = 0.35  # two stalled runs this close in depth (share), one body or part, one window: one obstruction
 STALL_WINDOW = 2  # ... over this many iterations has stalled
 LINEAR_SLACK = 1e-3  # rad or rad/s of limits, continuity or goal violation compared as none
 SAFE_REFUSALS = 2  # refused steps after which a safe plan is kept for this replan
@@ -258,7 +258,7 @@ class SpatialDeformer:
         starts = ranked(prob, given, options)
         clock.charge("starts")
         best, best_start, iterations, runs, stalled = given, "given", 0, 0, True
-        stuck: list[tuple[int, int, float]] = []  # where each stalled run was stuck
+        stuck: list[tuple[int, int, int, float]] = []  # where each stalled run was stuck
         # the arm is inside the margin now: no plan is safe; the best start only clears
         # what it can of the rest of the path
         tries = 1 if given.inside_now else max(self.restarts, 1)
@@ -276,7 +276,7 @@ class SpatialDeformer:
             if best.feasible:  # safe: the next replans go on lowering its objective from here
                 break
             if run.stalled:  # two starts stuck on one obstruction: a third would be too
-                stuck.append(_stuck_at(run.best))
+                stuck.append(_stuck_at(prob, run.best))
                 if _agree(stuck):
                     break
         if best.feasible and not best.inside_now:
@@ -420,20 +420,25 @@ def _better(a: Evaluation, b: Evaluation) -> bool:
     return a.violation <= b.violation + 1e-9 and a.objective < b.objective
 
 
-def _stuck_at(ev: Evaluation) -> tuple[int, int, float]:
-    """(window, body, slack in m) of the deepest margin violation of a stalled run's best
-    plan."""
-    slack = ev.clearance.path.slack
-    window, body = np.unravel_index(int(np.argmin(slack)), slack.shape)
-    return int(window), int(body), float(slack[window, body])
+def _stuck_at(prob: DeformationProblem, ev: Evaluation) -> tuple[int, int, int, float]:
+    """(window, body, part of the person, slack in m) of the deepest margin violation of
+    a stalled run's best plan (part -1: not known)."""
+    pc = ev.clearance.path
+    window, body = np.unravel_index(int(np.argmin(pc.slack)), pc.slack.shape)
+    sphere = int(pc.sphere[window, body, 0])  # a window's spheres: per forecast step, part-major
+    path = prob.path
+    part = (sphere // path.n_particles) % path.n_parts if sphere >= 0 else -1
+    return int(window), int(body), int(part), float(pc.slack[window, body])
 
 
-def _agree(stuck: list[tuple[int, int, float]]) -> bool:
-    """Whether two different starts stalled on the same obstruction: the same body, in
-    the same or the next window, as deep within ``AGREE`` of each other."""
-    for k, (wa, ba, sa) in enumerate(stuck):
-        for wb, bb, sb in stuck[:k]:
-            if ba == bb and abs(wa - wb) <= 1 and abs(sa - sb) <= AGREE * max(abs(sa), abs(sb)):
+def _agree(stuck: list[tuple[int, int, int, float]]) -> bool:
+    """Whether two different starts stalled on the same obstruction: in the same or the
+    next window, the same body of the arm or the same part of the person, as deep within
+    ``AGREE`` of each other."""
+    for k, (wa, ba, pa, sa) in enumerate(stuck):
+        for wb, bb, pb, sb in stuck[:k]:
+            same = ba == bb or (pa == pb and pa >= 0)
+            if same and abs(wa - wb) <= 1 and abs(sa - sb) <= AGREE * max(abs(sa), abs(sb)):
                 return True
     return False
 

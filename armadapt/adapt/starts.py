@@ -19,8 +19,10 @@ ranked by a cheap estimate of their violation on the windows the executed plan
 violates: the distance of every blocked body at those waypoints to the bounding balls
 of the forecast steps (one ball per step instead of 50 particles: conservative, and
 fifty times cheaper), plus their joint-limit and goal violations; ties go to the lower
-objective. Of starts that are the same plan (the previous replan's plan is often the
-executed one) only the best-ranked is kept.
+objective. A candidate that is the executed plan before matching (the previous
+replan's plan often is) is left out: matching moves it only within the goal's
+tolerance, and it runs into the same place. Of starts that are the same plan only the
+best-ranked is kept.
 """
 
 from __future__ import annotations
@@ -89,8 +91,14 @@ def candidates(prob: DeformationProblem, ev: Evaluation, previous=None, demos=Tr
     for name, w in detours(prob, ev, n_joints):
         names.append(name)
         plans.append(w)
-    matched = prob.matched(np.array(plans))
-    return [("given", ev.weights)] + list(zip(names, matched, strict=True))
+    plans_array = np.array(plans)
+    # a plan that is the executed one before matching (the previous replan's plan, most
+    # often) differs from it after only by the goal's projection, and runs to where the
+    # executed plan's run goes: one start, not two
+    live = prob.active
+    other = np.abs(plans_array[:, live] - ev.weights[live]).max(axis=1) > SAME_START
+    kept = [name for name, keep in zip(names, other, strict=True) if keep]
+    return [("given", ev.weights)] + list(zip(kept, prob.matched(plans_array[other]), strict=True))
 
 
 def ranked(prob: DeformationProblem, ev: Evaluation, options: list[tuple[str, np.ndarray]]) -> list[Start]:
