@@ -357,3 +357,52 @@ def test_the_compiled_limit_state_and_rows_are_the_definitions(panda, promp, see
     hi = np.where(is_q, piece.upper[i] - state.pad_q[i] - aim, v[i] - aim / rate)
     assert np.allclose(rows.lo, lo - value, rtol=0, atol=1e-12)
     assert np.allclose(rows.hi, hi - value, rtol=0, atol=1e-12)
+
+
+def _clearance_rows_reference(piece, state, trust):
+    """:meth:`LinkClearance.rows` by its definition, in numpy and plain Python."""
+    pc, nq = state.path, piece.nq
+    target = piece.target_slack if state.violation > 0.0 else 0.1 * piece.target_slack
+    n_body, n_keep = pc.distance.shape[1:]
+    need = (pc.distance[1:] - pc.inflation[1:, :, None] - (piece.margin + target)).reshape(-1)
+    grad = pc.jacobian[1:].reshape(-1, nq)
+    reach = np.abs(grad) @ trust.reshape(nq, -1).max(axis=1)
+    kept = np.flatnonzero(need < reach + 1e-3)
+    window = kept // (n_body * n_keep)
+    rows, lows = [], []
+    for k in kept[np.lexsort((need[kept], window))]:
+        j, b = k // (n_body * n_keep), (k // n_keep) % n_body
+        mine = [g for jj, g in rows if jj == j]
+        norm = np.linalg.norm(grad[k])
+        if len(mine) >= piece.rows_per_window or norm ** 2 < 1e-12:
+            continue
+        if any(abs(grad[k] @ g) >= 0.95 * norm * np.linalg.norm(g) for g in mine):
+            continue
+        rows.append((j, grad[k]))
+        phi = piece.path.phi_fine[pc.sample[1:][j, b]]
+        lows.append((np.outer(grad[k], phi).ravel(), -need[k]))
+    return np.array([a for a, _ in lows]).reshape(-1, nq * piece.n_basis), np.array([lo for _, lo in lows])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_clearance_rows_are_their_definition(panda, promp, seed):
+    """The compiled selection of clearance rows (per window the tightest pairs a step
+    can reach, not nearly parallel) against the definition in plain Python, on hands
+    across the path near several links at once and trust regions small to large."""
+    rng = np.random.default_rng(seed)
+    rate = 1.0 / promp.duration
+    z = rng.uniform(0.3, 0.8)
+    near = panda.tool_position(promp.mean([z])[0]) + rng.normal(0.0, 0.05, 3)
+    points = near + rng.normal(0.0, 0.02, (20, 3))
+    pred = aa.Prediction.static(points, rng.uniform(0.05, 0.12), horizon=6.0)
+    prob = SpatialDeformer(panda, promp, **{"clock": "modelled"}).problem(rng.uniform(0.0, 0.3), promp.mu_w,
+                                                                        pred, rate)
+    piece = prob.link_clearance
+    w = _perturbed(promp, seed, 0.05)
+    state = piece.evaluate(w, jacobian=True)
+    for trust in (0.01, 0.1, 1.0):
+        rows = piece.rows(state, np.full(len(w), trust))
+        a, lo = _clearance_rows_reference(piece, state, np.full(len(w), trust))
+        assert rows.A.shape == a.shape
+        assert np.allclose(rows.A, a, rtol=0, atol=1e-14) and np.allclose(rows.lo, lo, rtol=0, atol=1e-14)
+    assert len(piece.rows(state, np.full(len(w), 1.0))) > 2

@@ -70,23 +70,11 @@ class LinkClearance:
         return ClearanceState(pc, violation, bool(pc.slack[0].min() < 0.0), pc.min_clearance(self.margin))
 
     def rows(self, state: ClearanceState, trust: np.ndarray) -> Rows:
-        pc, path = state.path, self.path
+        pc = state.path
         target = self.target_slack if state.violation > 0.0 else 0.1 * self.target_slack
-        n_body, n_keep = pc.distance.shape[1:]
-        # flat over (window after the first, body, sphere); no sphere: need = inf, never kept
-        need = (pc.distance[1:] - pc.inflation[1:, :, None] - (self.margin + target)).reshape(-1)
-        grad = pc.jacobian[1:].reshape(-1, self.nq)
-        reach = np.abs(grad).dot(trust_per_joint(trust, self.nq))
-        kept = np.flatnonzero(need < reach + 1e-3)
-        window, body = kept // (n_body * n_keep), (kept // n_keep) % n_body
-        need, grad = need[kept], grad[kept]
-        order = np.lexsort((need, window))
-        picked = np.zeros(len(order), dtype=np.bool_)
-        _pick(window[order], grad[order], self.rows_per_window, picked)
-        chosen = order[picked]
-        phi = path.phi_fine[pc.sample[1:][window[chosen], body[chosen]]]
-        a = (grad[chosen][:, :, None] * phi[:, None, :]).reshape(len(chosen), self.nq * self.n_basis)
-        return Rows(a, -need[chosen], np.full(len(chosen), np.inf), "soft")
+        a, need = _clearance_rows(pc.distance, pc.inflation, pc.jacobian, pc.sample, self.path.phi_fine,
+                                  trust_per_joint(trust, self.nq), self.margin + target, self.rows_per_window)
+        return Rows(a, -need, np.full(len(need), np.inf), "soft")
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
         """Per (window after the first, body): its slack (m; >= 0 is safe) and the gradient
@@ -128,37 +116,67 @@ class LinkClearance:
 
 
 @numba.njit(cache=True, nogil=True)
-def _pick(window, grad, per_window, picked):  # pragma: no cover - compiled
-    """Candidates sorted by (window, need): per window the first ``per_window`` whose
-    gradients are not nearly parallel (|cos| >= 0.95) to one already picked there."""
-    n, nq = grad.shape
-    start = 0
-    while start < n:
-        stop = start
-        while stop < n and window[stop] == window[start]:
-            stop += 1
+def _clearance_rows(distance, inflation, jacobian, sample, phi_fine, step, offset,
+                    per_window):  # pragma: no cover - compiled
+    """The rows of :meth:`LinkClearance.rows` (module docstring): per window after the
+    first, its (body, sphere) pairs with ``need = d - inflation - offset`` less than
+    ``sum_i |dd/dq_i| step_i`` (+1 mm), taken by increasing need, the first
+    ``per_window`` whose gradients are not nearly parallel (|cos| >= 0.95) to one
+    already taken there (a pair the joints cannot move is never taken). Returns the
+    rows ``dd/dq (x) Psi(z)`` (R, nq N) and their ``need`` (R,), window by window."""
+    n_wp, n_body, n_keep = distance.shape
+    nq, n_basis = jacobian.shape[3], phi_fine.shape[1]
+    a = np.zeros(((n_wp - 1) * per_window, nq * n_basis))
+    need_out = np.empty((n_wp - 1) * per_window)
+    need = np.empty(n_body * n_keep)
+    order = np.empty(n_body * n_keep, dtype=np.int64)
+    taken = np.empty(per_window, dtype=np.int64)
+    rows = 0
+    for j in range(1, n_wp):
         count = 0
-        for c in range(start, stop):
-            if count >= per_window:
+        for b in range(n_body):
+            for k in range(n_keep):
+                value = distance[j, b, k] - inflation[j, b] - offset
+                reach = 0.0
+                for i in range(nq):
+                    reach += abs(jacobian[j, b, k, i]) * step[i]
+                if value < reach + 1e-3:  # never true without a sphere (d = inf)
+                    flat = b * n_keep + k
+                    need[flat] = value
+                    at = count  # insertion by need, stable: ties keep (body, sphere) order
+                    while at > 0 and need[order[at - 1]] > value:
+                        order[at] = order[at - 1]
+                        at -= 1
+                    order[at] = flat
+                    count += 1
+        n_taken = 0
+        for c in range(count):
+            if n_taken >= per_window:
                 break
+            b, k = order[c] // n_keep, order[c] % n_keep
             norm = 0.0
             for i in range(nq):
-                norm += grad[c, i] ** 2
+                norm += jacobian[j, b, k, i] ** 2
             if norm < 1e-12:  # a pair the joints cannot move (the base)
                 continue
             distinct = True
-            for o in range(start, c):
-                if not picked[o]:
-                    continue
-                dot = 0.0
-                other = 0.0
+            for t in range(n_taken):
+                ob, ok = taken[t] // n_keep, taken[t] % n_keep
+                dot, other = 0.0, 0.0
                 for i in range(nq):
-                    dot += grad[c, i] * grad[o, i]
-                    other += grad[o, i] ** 2
+                    dot += jacobian[j, b, k, i] * jacobian[j, ob, ok, i]
+                    other += jacobian[j, ob, ok, i] ** 2
                 if abs(dot) >= 0.95 * np.sqrt(norm * other):
                     distinct = False
                     break
-            if distinct:
-                picked[c] = True
-                count += 1
-        start = stop
+            if not distinct:
+                continue
+            taken[n_taken] = order[c]
+            n_taken += 1
+            phi = phi_fine[sample[j, b]]
+            for i in range(nq):
+                for n in range(n_basis):
+                    a[rows, i * n_basis + n] = jacobian[j, b, k, i] * phi[n]
+            need_out[rows] = need[order[c]]
+            rows += 1
+    return a[:rows], need_out[:rows]
