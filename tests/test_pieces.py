@@ -338,7 +338,17 @@ def test_the_compiled_limit_state_and_rows_are_the_definitions(panda, promp, see
     state = piece.evaluate(w)
     assert np.allclose(state.q, promp.trajectory(w, piece.z), rtol=0, atol=1e-12)
     assert np.allclose(state.dq, promp.trajectory(w, piece.z, 1), rtol=0, atol=1e-12)
-    assert state.violation == pytest.approx(piece.violations(w[None])[0], abs=1e-12)
+    middle = 0.5 * (w.reshape(promp.n_joints, -1).max(axis=1) + w.reshape(promp.n_joints, -1).min(axis=1))
+    spread = np.abs(w.reshape(promp.n_joints, -1) - middle[:, None])
+    pad = piece.h**2 / 8.0 * spread @ promp.basis.derivative_bound(2)
+    pad_v = piece.h**2 / 8.0 * spread @ promp.basis.derivative_bound(3)
+    assert np.allclose(state.pad_q, pad, rtol=0, atol=1e-15) and np.allclose(state.pad_v, pad_v, rtol=0, atol=1e-15)
+    over = max(np.max(piece.lower + pad - state.q), np.max(state.q - piece.upper + pad),
+               np.max((np.abs(state.dq) - piece.v_max + pad_v) * rate))
+    assert state.violation == pytest.approx(max(over - piece.tolerance, 0.0), abs=1e-12)
+    others = np.array([_perturbed(promp, seed + k, 0.6) for k in range(4)])
+    assert np.array_equal(piece.violations(others), [piece.evaluate(x).violation for x in others])
+    assert piece.violations(others).max() > 0.0  # plans that break a limit are among them
     trust = np.random.default_rng(seed).uniform(0.0, 0.3, len(w))
     rows = piece.rows(state, trust)
     step = trust.reshape(promp.n_joints, -1).max(axis=1)

@@ -72,19 +72,9 @@ class JointLimits:
 
     def violations(self, weights: np.ndarray) -> np.ndarray:
         """:attr:`LimitState.violation` of many plans at once, (C, n) -> (C,)."""
-        wm = self.promp.weight_matrix(weights)  # (C, nq, N)
-        q = wm @ self.phi.T  # (C, nq, K)
-        dq = wm @ self.dphi.T
-        spread = np.abs(wm - 0.5 * (wm.max(axis=2, keepdims=True) + wm.min(axis=2, keepdims=True)))
-        scale = self.h**2 / 8.0
-        pad_q = (scale * spread @ self.b2)[:, :, None]  # (C, nq, 1)
-        pad_v = (scale * spread @ self.b3)[:, :, None]
-        low, high, v_max = self.lower[:, None], self.upper[:, None], self.v_max[:, None]
-        over = np.maximum.reduce([
-            (low + pad_q - q).max(axis=(1, 2)),
-            (q - high + pad_q).max(axis=(1, 2)),
-            ((np.abs(dq) - v_max + pad_v) * self.rate).max(axis=(1, 2)),
-        ])
+        wm = np.ascontiguousarray(self.promp.weight_matrix(np.atleast_2d(weights)))  # (C, nq, N)
+        over = _limit_violations(self.phi, self.dphi, wm, self.b2, self.b3, self.h**2 / 8.0, self.lower,
+                                 self.upper, self.v_max, self.rate)
         return np.maximum(over - self.tolerance, 0.0)
 
     def rows(self, state: LimitState, trust: np.ndarray) -> JointRows:
@@ -135,6 +125,15 @@ def _limit_state(phi, dphi, wm, b2, b3, scale, lower, upper, v_max, rate):  # pr
             q[k, i], dq[k, i] = x, v
             over = max(over, lower[i] + pad_q[i] - x, x - upper[i] + pad_q[i], (abs(v) - v_max[i] + pad_v[i]) * rate)
     return q, dq, pad_q, pad_v, over
+
+
+@numba.njit(cache=True, nogil=True)
+def _limit_violations(phi, dphi, wms, b2, b3, scale, lower, upper, v_max, rate):  # pragma: no cover - compiled
+    """The violation of :func:`_limit_state` for each of the plans ``wms`` (C, nq, N)."""
+    out = np.empty(wms.shape[0])
+    for c in range(wms.shape[0]):
+        out[c] = _limit_state(phi, dphi, wms[c], b2, b3, scale, lower, upper, v_max, rate)[4]
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

@@ -125,12 +125,12 @@ def ranked(prob: DeformationProblem, ev: Evaluation, options: list[tuple[str, np
         clear = np.zeros(len(options))
     score = clear + limit
     e = weights - prob.mu
-    objective = np.einsum("ci,ij,cj->c", e, prob.d_matrix, e)
+    objective = ((e @ prob.d_matrix) * e).sum(axis=1)
     order = np.lexsort((objective, np.round(score, 3)))
     live = weights[:, prob.active]
-    same = np.abs(live[:, None, :] - live[None, :, :]).max(axis=2) <= SAME_START  # (C, C)
+    same = (np.abs(live[:, None, :] - live[None, :, :]).max(axis=2) <= SAME_START).tolist()  # (C, C)
     kept: list[int] = []
-    for k in order:  # a start that is the same plan as a better-ranked one adds nothing
-        if not same[k, kept].any():
-            kept.append(int(k))
+    for k in order.tolist():  # a start that is the same plan as a better-ranked one adds nothing
+        if not any(same[k][o] for o in kept):
+            kept.append(k)
     return [Start(options[k][0], weights[k], float(score[k]), float(objective[k])) for k in kept]
