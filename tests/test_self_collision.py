@@ -122,3 +122,25 @@ def test_deformations_on_other_arms_keep_their_pairs_apart(arm):
         z = np.linspace(case.phase, 1.0, 1000)
         dense = pair_minimum(robot, case.promp.trajectory(result.weights, z), pairs)
         assert result.safe and (dense - d.self_pairs.required).min() >= -1e-3
+
+
+@pytest.mark.parametrize("trust", [0.02, 0.2, 2.0])
+def test_the_self_collision_rows_are_the_tightest_pairs_per_window(panda, motion, trust):
+    """The piece's rows, chosen by the compiled window kernel, against their definition:
+    per window after the first, the ``rows_per_window`` pairs of least slack among those
+    a step inside the trust region can reach, each ``dd/dq (x) Psi(z)`` at its sample."""
+    deformer = SpatialDeformer(panda, motion, clock="modelled", self_margin=0.3)  # many pairs near
+    piece = deformer.problem(0.0, motion.mu_w, FAR_AWAY, 1.0 / motion.duration).self_collision
+    state = piece.evaluate(motion.mu_w, jacobian=True)
+    step = np.full(panda.nq, trust)
+    rows = piece.rows(state, np.full(motion.n_weights, trust))
+    expected_a, expected_lo = [], []
+    for j in range(1, len(piece.path.z)):
+        need, grad = state.slack[j], state.jacobian[j]
+        reachable = np.flatnonzero(np.isfinite(need) & (need < np.abs(grad) @ step + 1e-3))
+        for p in reachable[np.argsort(need[reachable], kind="stable")][: piece.rows_per_window]:
+            expected_a.append(np.outer(grad[p], piece.path.phi_fine[state.sample[j, p]]).ravel())
+            expected_lo.append(-need[p])
+    assert len(rows) == len(expected_lo) > 0
+    assert np.allclose(rows.A, expected_a, rtol=0, atol=1e-14)
+    assert np.allclose(rows.lo, expected_lo, rtol=0, atol=1e-14) and np.all(rows.hi == np.inf)

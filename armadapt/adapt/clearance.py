@@ -72,8 +72,8 @@ class LinkClearance:
     def rows(self, state: ClearanceState, trust: np.ndarray) -> Rows:
         pc = state.path
         target = self.target_slack if state.violation > 0.0 else 0.1 * self.target_slack
-        a, need = _clearance_rows(pc.distance, pc.inflation, pc.jacobian, pc.sample, self.path.phi_fine,
-                                  trust_per_joint(trust, self.nq), self.margin + target, self.rows_per_window)
+        a, need = window_rows(pc.distance, pc.inflation, pc.jacobian, pc.sample, self.path.phi_fine,
+                              trust_per_joint(trust, self.nq), self.margin + target, self.rows_per_window, 0.95)
         return Rows(a, -need, np.full(len(need), np.inf), "soft")
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
@@ -116,14 +116,16 @@ class LinkClearance:
 
 
 @numba.njit(cache=True, nogil=True)
-def _clearance_rows(distance, inflation, jacobian, sample, phi_fine, step, offset,
-                    per_window):  # pragma: no cover - compiled
-    """The rows of :meth:`LinkClearance.rows` (module docstring): per window after the
-    first, its (body, sphere) pairs with ``need = d - inflation - offset`` less than
-    ``sum_i |dd/dq_i| step_i`` (+1 mm), taken by increasing need, the first
-    ``per_window`` whose gradients are not nearly parallel (|cos| >= 0.95) to one
-    already taken there (a pair the joints cannot move is never taken). Returns the
-    rows ``dd/dq (x) Psi(z)`` (R, nq N) and their ``need`` (R,), window by window."""
+def window_rows(distance, inflation, jacobian, sample, phi_fine, step, offset, per_window,
+                parallel):  # pragma: no cover - compiled
+    """Soft rows per window after the first, as :meth:`LinkClearance.rows` (module
+    docstring) and the self-collision piece choose them: of the (body, sphere) pairs
+    (J, B, K) with ``need = distance - inflation - offset`` less than ``sum_i |dd/dq_i|
+    step_i`` (+1 mm), taken by increasing need, the first ``per_window`` whose
+    gradients are not nearly parallel (|cos| >= ``parallel``; > 1: never) to one already
+    taken there (a pair the joints cannot move is never taken). Returns the rows
+    ``dd/dq (x) Psi(z)`` (R, nq N), ``z`` the pair's fine ``sample``, and their ``need``
+    (R,), window by window."""
     n_wp, n_body, n_keep = distance.shape
     nq, n_basis = jacobian.shape[3], phi_fine.shape[1]
     a = np.zeros(((n_wp - 1) * per_window, nq * n_basis))
@@ -166,7 +168,7 @@ def _clearance_rows(distance, inflation, jacobian, sample, phi_fine, step, offse
                 for i in range(nq):
                     dot += jacobian[j, b, k, i] * jacobian[j, ob, ok, i]
                     other += jacobian[j, ob, ok, i] ** 2
-                if abs(dot) >= 0.95 * np.sqrt(norm * other):
+                if abs(dot) >= parallel * np.sqrt(norm * other):
                     distinct = False
                     break
             if not distinct:

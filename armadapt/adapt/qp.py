@@ -66,6 +66,7 @@ class StepQP:
         self.engine = engine
         self.damped = bool(damped)
         self._solvers: dict = {}
+        self._h_base: tuple[bytes, np.ndarray] | None = None
         self.calls = 0
         self.failures = 0
 
@@ -89,25 +90,40 @@ class StepQP:
         n, m_soft = len(cols), sum(len(r) for r in blocks if r.kind == "soft")
         c, lo, hi = _constraint_matrix(blocks, cols, n_all, s)
         _finish_rows(c, lo, hi, m_soft, box, not exact)
-        h = np.zeros((n + 1, n + 1))
-        h[:n, :n] = self.h_scaled[cols[:, None], cols]
-        h[n, n] = 2.0  # tau enters the price linearly; a unit curvature keeps H definite (2 tau^2 << price tau)
-        g = np.concatenate([s * grad[cols], [self.price]])
+        h = self._hessian(cols)
+        g = np.empty(n + 1)
+        g[:n] = s * grad[cols]
+        g[n] = self.price
         if self.damped and not exact:
             # Levenberg-Marquardt: H + lam diag(H), lam such that the free step just fits the
             # box; the box (doubled) then rarely binds, and an active-set QP with few active
             # bounds is fast
-            diag = np.diag(h)[:n]
-            lam = max(float(np.max(np.abs(g[:n]) / (diag * box))) - 1.0, 0.0)
-            h[np.arange(n), np.arange(n)] += lam * diag
+            diagonal = h.reshape(-1)[: n * (n + 2): n + 2]  # a view of H's first n diagonal entries
+            lam = max(float(np.max(np.abs(g[:n]) / (diagonal * box))) - 1.0, 0.0)
+            diagonal *= 1.0 + lam
             box = 2.0 * box
+        box_lo, box_hi = np.zeros(n + 1), np.empty(n + 1)
+        box_lo[:n], box_hi[:n], box_hi[n] = -box, box, max(tau_max, 0.0)
         solve = self._daqp if self.engine == "daqp" else self._proxqp
-        x = solve(h, g, c, lo, hi, np.concatenate([-box, [0.0]]), np.concatenate([box, [max(tau_max, 0.0)]]))
+        x = solve(h, g, c, lo, hi, box_lo, box_hi)
         if x is None:
             return None
         dw = np.zeros(n_all)
         dw[cols] = x[0][:n] * s
         return Step(dw, float(max(x[0][n], 0.0)), x[1])
+
+    def _hessian(self, cols: np.ndarray) -> np.ndarray:
+        """A fresh ``H`` of the active weights and tau (tau enters the price linearly; a
+        unit curvature keeps H definite, 2 tau^2 << price tau); the last one's base is kept,
+        since the active weights rarely change within one replan."""
+        key = cols.tobytes()
+        if self._h_base is None or self._h_base[0] != key:
+            n = len(cols)
+            base = np.zeros((n + 1, n + 1))
+            base[:n, :n] = self.h_scaled[cols[:, None], cols]
+            base[n, n] = 2.0
+            self._h_base = (key, base)
+        return self._h_base[1].copy()
 
     def _daqp(self, h, g, c, lo, hi, box_lo, box_hi):
         self.calls += 1

@@ -46,6 +46,7 @@ from ..clearance import distance_jacobian, place_body
 from ..kinematics import fk_one
 from ..obstacle import segment_params
 from ..prediction import Prediction
+from .clearance import window_rows
 from .path import FAR, SUBSAMPLES, PathCheck, capsule_shift
 from .rows import Rows, trust_per_joint
 
@@ -191,22 +192,13 @@ class SelfClearance:
         return SelfState(lower, state.sample, np.zeros(shape) if state.jacobian is not None else None, 0.0)
 
     def rows(self, state: SelfState, trust: np.ndarray) -> Rows:
-        need, grad = state.slack[1:], state.jacobian[1:]  # (J-1, P), (J-1, P, nq)
-        reach = np.abs(grad) @ trust_per_joint(trust, self.nq)
-        j, p = np.nonzero(np.isfinite(need) & (need < reach + 1e-3))
-        if not len(j):
-            return Rows.empty(self.nq * self.n_basis, "soft")
-        order = np.lexsort((need[j, p], j))
-        keep = np.zeros(len(order), dtype=np.bool_)
-        per: dict[int, int] = {}
-        for k in order:  # the tightest few pairs of each window
-            if per.get(j[k], 0) < self.rows_per_window:
-                keep[k] = True
-                per[j[k]] = per.get(j[k], 0) + 1
-        j, p = j[keep], p[keep]
-        phi = self.path.phi_fine[state.sample[1:][j, p]]
-        a = (grad[j, p][:, :, None] * phi[:, None, :]).reshape(len(j), self.nq * self.n_basis)
-        return Rows(a, -need[j, p], np.full(len(j), np.inf), "soft")
+        """Per window after the first, the ``rows_per_window`` tightest pairs a step inside
+        ``trust`` can reach (slack below ``sum_i |dd/dq_i| trust_i`` + 1 mm)."""
+        n_wp, n_pair = state.slack.shape
+        a, need = window_rows(state.slack[:, :, None], np.zeros((n_wp, n_pair)), state.jacobian[:, :, None, :],
+                              state.sample, self.path.phi_fine, trust_per_joint(trust, self.nq), 0.0,
+                              self.rows_per_window, 2.0)
+        return Rows(a, -need, np.full(len(need), np.inf), "soft")
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
         """Per (window after the first, pair) its slack and w-gradient."""
