@@ -107,14 +107,21 @@ class ProcessWorker:
             self._conn, child = ctx.Pipe(duplex=True)
             boxes = (self._requests.name, self._replies.name, self._forecasts.name,
                      None if self._samples is None else self._samples.name)
-            self.process = ctx.Process(target=_serve, args=(child, replanner_args, predictor, boxes, cpus),
-                                       name="armadapt-replan", daemon=True)
+            # the process object is kept small (it goes through a pipe that a child which
+            # dies before reading it all would leave the parent blocked on: a script that
+            # forgot its ``__main__`` guard); the replanner's arguments follow on the
+            # connection, which fails instead
+            self.process = ctx.Process(target=_serve, args=(child, boxes, cpus), name="armadapt-replan", daemon=True)
             self.process.start()
         except BaseException:
             self._close_boxes()
             raise
         child.close()
         self._closed = False
+        try:
+            self._conn.send((replanner_args, predictor))
+        except (BrokenPipeError, ConnectionError, OSError):
+            pass  # the child is gone: said below, with its exit code
         self._results: dict[int, object] = {}
         self._failed: str | None = None
         self._waiting_since: float | None = None  # when the oldest unanswered request was sent
@@ -122,19 +129,25 @@ class ProcessWorker:
         deadline = time.perf_counter() + start_timeout
         while not self._conn.poll(0.05):
             if not self.process.is_alive():
-                code = self.process.exitcode
-                self.close()
-                raise ArmadaptError(
-                    f"the replanning worker process exited while starting (code {code}); a script that makes a "
-                    "threaded Adapter must do so under 'if __name__ == \"__main__\":' (the worker is started "
-                    "with 'spawn' and imports the script again)")
+                self._exited_while_starting()
             if time.perf_counter() > deadline:
                 self.close()
                 raise ArmadaptError(f"the replanning worker did not start within {start_timeout:.0f} s")
         kind, payload = self._recv()
+        if kind == "dead":  # the connection closed: the process is on its way out
+            self.process.join(5.0)
+            self._exited_while_starting()
         if kind != "ready":
             self.close()
             raise ArmadaptError(f"the replanning worker could not start: {payload}")
+
+    def _exited_while_starting(self) -> None:
+        code = self.process.exitcode
+        self.close()
+        raise ArmadaptError(
+            f"the replanning worker process exited while starting (code {code}); a script that makes a "
+            "threaded Adapter must do so under 'if __name__ == \"__main__\":' (the worker is started "
+            "with 'spawn' and imports the script again)")
 
     def _recv(self):
         try:
@@ -262,14 +275,19 @@ class ProcessWorker:
             pass
 
 
-def _serve(conn, replanner_args: dict, predictor, boxes: tuple, cpus=None) -> None:  # pragma: no cover
-    """The worker process: build the replanner, then answer the newest request, polling
+def _serve(conn, boxes: tuple, cpus=None) -> None:  # pragma: no cover
+    """The worker process: receive the replanner's arguments and the predictor (the first
+    message), build the replanner, then answer the newest request, polling
     the request mailbox every ``POLL_INTERVAL`` s and the pipe for stop, the learned
     predictor and test faults. With a ``predictor`` it learns from the samples in the
     ring and makes the forecast snapshot of each request that comes without one. With
     ``cpus`` it runs on those CPUs only (away from the control thread's)."""
     from .replan import Replanner
 
+    try:
+        replanner_args, predictor = conn.recv()
+    except (EOFError, OSError):
+        return  # the control process went away before it said what to build
     try:
         if cpus:
             os.sched_setaffinity(0, cpus)

@@ -297,3 +297,25 @@ def test_a_cruising_phase_advances_as_the_phase_ruckig_would(panda, motions, rat
         assert adapter.phase == pytest.approx(out.new_position[0], abs=1e-12)
         assert adapter.rate == pytest.approx(out.new_velocity[0], abs=1e-12) and adapter.rate_dot == 0.0
         assert abs(out.new_acceleration[0]) < 1e-12
+
+
+@pytest.mark.timeout(300)
+def test_a_script_without_its_main_guard_is_told_so_and_does_not_hang(tmp_path):
+    """A script that makes a threaded Adapter at module level: the worker is started with
+    'spawn', imports the script again and dies there. It used to leave the control
+    process blocked for ever, writing the worker's arguments (over 64 kB) into a pipe
+    nobody would read; now the script ends with the error that says what to do."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import armadapt as aa\n"
+        "from armadapt.scene import Scene\n"
+        "scene = Scene.load('pick_place')\n"
+        "robot = aa.Robot.load(scene.robot)\n"
+        "adapter = aa.Adapter(robot, scene.load_motions(), aa.HumanPredictor(), 'hybrid', threaded=True)\n"
+        "adapter.close()\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=240)
+    assert done.returncode != 0
+    assert "if __name__ == \"__main__\":" in done.stderr and "ArmadaptError" in done.stderr
