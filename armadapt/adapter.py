@@ -84,6 +84,8 @@ log = logging.getLogger(__name__)
 MODES = ("none", "spatial", "temporal", "hybrid")
 STOP_FRACTION = 2e-3  # of the nominal rate: below this the arm counts as stopped
 MOVE_FRACTION = 5e-2  # of the nominal rate: above this a stopped arm counts as moving again
+SLOW_FRACTION = 0.98  # of the nominal rate: below this (and not speeding up) the arm is slowing
+SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at rest moves again
 HEADROOM = 0.9  # share of the joint limits the phase may use (the joint filter keeps the rest)
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
@@ -257,6 +259,7 @@ class Adapter:
         self.last_seen = -math.inf
         self.next_replan = -math.inf
         self.plan_status = "clear"
+        self.plan_taught = True  # the plan is the taught motion (no deformation in force)
         self.schedule: RateSchedule | None = None
         self._epoch = 0
         self._asked: int | None = None
@@ -418,6 +421,7 @@ class Adapter:
         self._epoch += 1
         self._asked = None
         self.plan_status = "clear"
+        self.plan_taught = True  # the plan is the taught motion (no deformation in force)
         self._stopped_since, self._going_on = None, False
 
     def _next_motion(self) -> None:
@@ -496,6 +500,7 @@ class Adapter:
         if result.weights is not None and math.isfinite(float(np.sum(result.weights))):  # NaN, inf or absurd: refused
             self.weights = kernel_vector(result.weights)  # a decoded plan is already the adapter's own copy
             self.plan_status = result.status or self.plan_status
+            self.plan_taught = result.taught
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"
         if result.schedule is not None:
@@ -522,9 +527,11 @@ class Adapter:
             elif self._waited_enough(word):
                 desired, word = nominal, Word.EXECUTING
                 reasons |= Reason.WAITED
-        if self.plan_status == "deformed" and word is Word.EXECUTING:
+        if word is Word.EXECUTING and not self.plan_taught:
+            # a deformation in force, whether this replan changed it, kept it, or found no
+            # safe one and hands over the best it found (then with its reason)
             word = Word.DEFORMED
-        elif self.plan_status in ("budget", "infeasible"):
+        if self.plan_status in ("budget", "infeasible"):
             reasons |= Reason.NO_SAFE_DEFORMATION
         if self.mode != "none":
             if self._t - self.last_seen > self.lost_timeout:
@@ -596,7 +603,10 @@ class Adapter:
         human = -float(self.predictor.filter.velocity @ now.normal) * share[now.sphere]
         if self.ssm is None or now.separation is None:
             return math.inf
-        return self.ssm.approach_rate_cap(now.separation, human, now.approach, now.a_z, now.j_z, self.margin)
+        # an arm at rest moves again only once the person is SSM_RESUME beyond what stopped
+        # it: a marker's noise around the margin is no reason to go, stop and go again
+        keep = self.margin + (SSM_RESUME if self._word_state is Word.STOPPED else 0.0)
+        return self.ssm.approach_rate_cap(now.separation, human, now.approach, now.a_z, now.j_z, keep)
 
     def _person_spheres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The person now as spheres (centres (n, 3), radii (n,)) and the share of the
@@ -676,14 +686,18 @@ class Adapter:
     # ------------------------------------------------------------ commands
     def _word(self, word: Word) -> Word:
         """The word, with hysteresis on stopping: at rest below ``STOP_FRACTION`` of the
-        nominal rate, moving again only above ``MOVE_FRACTION``."""
+        nominal rate, moving again only above ``MOVE_FRACTION``; and on slowing: below
+        ``SLOW_FRACTION`` of it and not speeding up, slowing until the rate is back above
+        it (a speed-and-separation cap that follows a marker's noise moves the rate up and
+        down by a little: one slow-down, not a stutter of slowing and executing)."""
         nominal = self._nominal()
         moving_words = (Word.EXECUTING, Word.DEFORMED, Word.SLOWING, Word.RESUMING)
         if word in moving_words:
             stopped = self._word_state is Word.STOPPED
             if self.rate < STOP_FRACTION * nominal or (stopped and self.rate < MOVE_FRACTION * nominal):
                 word = Word.STOPPED
-            elif self.rate < 0.98 * nominal and word in (Word.EXECUTING, Word.DEFORMED) and self.rate_dot <= 0:
+            elif (self.rate < SLOW_FRACTION * nominal and word in (Word.EXECUTING, Word.DEFORMED)
+                  and (self.rate_dot <= 0 or self._word_state is Word.SLOWING)):
                 word = Word.SLOWING
         self._word_state = word
         return word

@@ -53,7 +53,9 @@ class ReplanRequest:
 class ReplanResult:
     """The answer to request ``request_id``: new ``weights`` (None: keep the plan) with the
     deformer's ``status`` and ``min_clearance`` (m), the rate ``schedule`` (None without
-    temporal scaling), the ``prediction`` it was planned against, and the seconds it took."""
+    temporal scaling), the ``prediction`` it was planned against, the seconds it took, and
+    whether the plan is the taught motion from here (``taught``; False: a deformation is in
+    force, also when the deformer kept it unchanged, status "clear")."""
 
     request_id: int
     motion: int
@@ -63,6 +65,7 @@ class ReplanResult:
     schedule: RateSchedule | None
     prediction: Prediction | None
     seconds: float
+    taught: bool = True
 
 
 class Replanner:
@@ -113,11 +116,11 @@ class Replanner:
     def run(self, req: ReplanRequest) -> ReplanResult:
         start = time.perf_counter()
         pred = forecast(req.forecast, req.horizon, req.forecast_dt, req.n_particles, self.rng)
-        weights, status, clearance, schedule = None, None, float("nan"), None
+        weights, status, clearance, schedule, taught = None, None, float("nan"), None, True
         plan = req.weights
         if self.deformers is not None:
             d = self.deformers[req.motion].solve(req.phase, req.weights, pred, req.nominal, goal=req.goal)
-            weights, status, clearance = np.array(d.weights), d.status, d.min_clearance
+            weights, status, clearance, taught = np.array(d.weights), d.status, d.min_clearance, d.taught
             plan = weights
         if self.scalers is not None:
             scaler = self.scalers[req.motion]
@@ -130,7 +133,7 @@ class Replanner:
         log.debug("replan %d: motion %d at phase %.3f: %s (%.2f ms)", req.id, req.motion, req.phase,
                   status or "scaled", 1e3 * (time.perf_counter() - start))
         return ReplanResult(req.id, req.motion, weights, status, clearance, schedule, pred,
-                            time.perf_counter() - start)
+                            time.perf_counter() - start, taught)
 
 
 def _warm_forecast() -> None:

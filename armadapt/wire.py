@@ -165,7 +165,8 @@ def _forecast_state(r: _Reader) -> ForecastState:
 def encode_result(res: ReplanResult) -> bytes:
     """The result without its forecast (see the module docstring)."""
     w = _Writer(RESULT)
-    w.num(res.request_id, res.motion, _code(res.status, DEFORMER_STATUSES), _optional(res.min_clearance), res.seconds)
+    w.num(res.request_id, res.motion, _code(res.status, DEFORMER_STATUSES), _optional(res.min_clearance), res.seconds,
+          float(res.taught))
     w.arr(res.weights)
     s = res.schedule
     if s is None:
@@ -184,7 +185,7 @@ def encode_result(res: ReplanResult) -> bytes:
 
 def decode_result(payload) -> ReplanResult:
     r = _Reader(payload, RESULT)
-    request_id, motion, status, clearance, seconds = (r.num() for _ in range(5))
+    request_id, motion, status, clearance, seconds, taught = (r.num() for _ in range(6))
     weights = r.arr()
     kind = r.num()
     schedule = None
@@ -199,7 +200,7 @@ def decode_result(payload) -> ReplanResult:
         schedule = RateSchedule(profile, None if zs is None else (zs, rs), rate, max_rate,
                                 _word(word, SCHEDULE_STATUSES), _back(z_stop), blocked > 0.0)
     return ReplanResult(int(request_id), int(motion), weights, _word(status, DEFORMER_STATUSES), clearance, schedule,
-                        None, seconds)
+                        None, seconds, taught > 0.0)
 
 
 # ------------------------------------------------------------------ errors

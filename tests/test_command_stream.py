@@ -319,3 +319,47 @@ def test_a_script_without_its_main_guard_is_told_so_and_does_not_hang(tmp_path):
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=240)
     assert done.returncode != 0
     assert "if __name__ == \"__main__\":" in done.stderr and "ArmadaptError" in done.stderr
+
+
+ERD = "package://example-robot-data/robots/"
+OTHER_ARMS = {"ur5": lambda: aa.Robot.load("ur5"), "xarm7": lambda: aa.Robot.load("xarm7"),
+              "kinova": lambda: aa.Robot.from_urdf(ERD + "kinova_description/robots/kinova.urdf")}
+
+
+@pytest.mark.parametrize("arm", sorted(OTHER_ARMS))
+@pytest.mark.parametrize("mode", ["temporal", "hybrid", "spatial"])
+def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mode):
+    """Arms we ship no motions for (a motion taught for each; the Kinova loaded from its
+    URDF alone), a hand parked on the path for 6 s, then gone: the arm comes to rest at
+    most once (it used to stop and go at the margin with the marker's noise, 6 times on
+    the Kinova), goes on and finishes, never touches the hand (mesh model), and its
+    command stream keeps every limit. The status changes stay few: a deformation kept
+    unchanged by a replan is still "deformed", not "executing" (UR5: 22 changes before)."""
+    from armadapt.bench.obstacles import taught_motion
+    from armadapt.output import limit_ratios
+
+    robot = OTHER_ARMS[arm]()
+    mesh = robot.with_collision("mesh")
+    promp = taught_motion(robot, np.random.default_rng(5))
+    hand = robot.tool_position(promp.mean([0.5])[0]) + [0.0, 0.0, -0.05]
+    adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), mode, deformer_options={"clock": "modelled"},
+                         repeat=False)
+    rng = np.random.default_rng(0)
+    words, qs, closest = [], [], np.inf
+    for k in range(1000):
+        t = (k + 1) * 0.01
+        parked = t < 6.0
+        sample = hand + rng.normal(0.0, 0.003, 3) if parked else hand + [0.0, 2.5, 0.8]
+        cmd = adapter.step(t, sample)
+        words.append(cmd.status.word)
+        qs.append(cmd.q)
+        if parked and k % 5 == 0:
+            closest = min(closest, mesh.clearance(cmd.q, [hand], 0.0).min)
+    adapter.close()
+    during = words[:600]
+    stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)
+    changes = sum(a is not b for a, b in zip(during, during[1:]))
+    assert stops <= 1 and changes <= 14, during
+    assert adapter.completed == 1
+    assert closest > 0.02
+    assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0

@@ -455,3 +455,20 @@ def test_a_previous_plan_that_is_the_executed_one_is_not_a_second_start(panda, p
     assert names[0] == "given" and "previous" not in names and "returned" in names
     other = promp.demo_weights[0]
     assert "previous" in [name for name, _ in candidates(prob, ev, previous=other)]
+
+
+def test_a_result_says_whether_its_plan_is_the_taught_motion(panda, promp):
+    """``Deformation.taught``: the taught motion from here, kept ("clear") or returned to,
+    is taught; a deformation around a hand is not, and neither is that deformation kept
+    unchanged by the next replan ("clear" too: the adapter's word stays "deformed")."""
+    rate = 1.0 / promp.duration
+    deformer = SpatialDeformer(panda, promp, **MODELLED)
+    far = aa.Prediction.static([3.0, 3.0, 3.0], 0.05, horizon=4.0)
+    home = deformer.solve(0.2, promp.mu_w, far, rate)
+    assert home.status == "clear" and home.taught
+    hand = aa.Prediction.static(panda.tool_position(promp.mean([0.5])[0]) + [0.0, 0.0, -0.12], 0.06, horizon=4.0)
+    around = deformer.solve(0.2, promp.mu_w, hand, rate)
+    assert around.status == "deformed" and not around.taught
+    kept = SpatialDeformer(panda, promp, gain_tolerance=1.0, **MODELLED).solve(0.2, around.weights, hand,
+                                                                                       rate)
+    assert kept.status == "clear" and np.array_equal(kept.weights, around.weights) and not kept.taught

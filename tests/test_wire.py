@@ -77,13 +77,16 @@ def _schedule(kind, status, z_stop, table, blocked=False):
 @settings(max_examples=60, deadline=None)
 @given(kind=st.sampled_from([None, "decel", "accel"]), status=st.sampled_from(SCHEDULE_STATUSES),
        z_stop=st.one_of(st.none(), st.floats(0, 1)), table=st.booleans(), with_schedule=st.booleans(),
-       deformer=st.sampled_from((None,) + DEFORMER_STATUSES), weights=st.booleans(), blocked=st.booleans())
-def test_a_result_comes_out_as_it_went_in(kind, status, z_stop, table, with_schedule, deformer, weights, blocked):
+       deformer=st.sampled_from((None,) + DEFORMER_STATUSES), weights=st.booleans(), blocked=st.booleans(),
+       taught=st.booleans())
+def test_a_result_comes_out_as_it_went_in(kind, status, z_stop, table, with_schedule, deformer, weights, blocked,
+                                          taught):
     schedule = _schedule(kind, status, z_stop, table, blocked) if with_schedule else None
-    res = ReplanResult(11, 2, np.arange(70.0) if weights else None, deformer, 0.07, schedule, None, 0.004)
+    res = ReplanResult(11, 2, np.arange(70.0) if weights else None, deformer, 0.07, schedule, None, 0.004, taught)
     kind_out, out = decode_reply(encode_result(res))
     assert kind_out == "result"
-    assert (out.request_id, out.motion, out.status, out.min_clearance, out.seconds) == (11, 2, deformer, 0.07, 0.004)
+    assert (out.request_id, out.motion, out.status, out.min_clearance, out.seconds, out.taught) == (
+        11, 2, deformer, 0.07, 0.004, taught)
     assert (out.weights is None) == (not weights)
     if weights:
         np.testing.assert_array_equal(out.weights, res.weights)

@@ -77,6 +77,7 @@ class Deformation:
     solve_time: float
     objective: float = float("nan")
     start: str = "given"
+    taught: bool = False  # the plan returned is the taught motion from here (to UNCHANGED rad)
 
     @property
     def safe(self) -> bool:
@@ -228,7 +229,7 @@ class SpatialDeformer:
         clock.charge("problem")
         clock.charge("evaluate")
         if prob.phase >= 1.0 - 1e-9:  # the motion is over: nothing left to change
-            result = self._result(given, "clear" if given.feasible else "infeasible", 0, clock, "given")
+            result = self._result(prob, given, "clear" if given.feasible else "infeasible", 0, clock, "given")
         elif given.feasible and not given.inside_now:
             result = self._keep_or_return(prob, given, clock)
         else:
@@ -240,20 +241,20 @@ class SpatialDeformer:
         """A safe plan: unchanged if it is the taught motion from here, else pulled back."""
         home = prob.returned()
         if _same_plan(prob, given.weights, home):
-            return self._result(given, "clear", 0, clock, "given")
+            return self._result(prob, given, "clear", 0, clock, "given")
         # a trust region that reaches the taught motion: with nothing in the way the first
         # step lands on it (the QP's minimiser), else as close as the linearised margin allows
         reach = np.clip(np.abs(home - given.weights), 0.1 * self.trust_region, 4.0 * self.trust_region)
         run = self._sqp(prob, given, clock, np.where(prob.active, reach, 0.0))
         moved = run.best is not given and not _same_plan(prob, run.best.weights, given.weights)
         returned = moved and _same_plan(prob, run.best.weights, home)
-        return self._result(run.best, "deformed" if moved else "clear", run.iterations, clock,
+        return self._result(prob, run.best, "deformed" if moved else "clear", run.iterations, clock,
                             "returned" if returned else "given")
 
     def _deform(self, prob: DeformationProblem, given: Evaluation, clock: Clock) -> Deformation:
         """An unsafe plan: SQP from the ranked starts until one converges safe."""
         if self._goal_blocked(prob) or not self._linear_pieces_feasible(prob, given):
-            return self._result(given, "infeasible", 0, clock, "given")
+            return self._result(prob, given, "infeasible", 0, clock, "given")
         options = candidates(prob, given, self.previous, self.init_from_demos)
         starts = ranked(prob, given, options)
         clock.charge("starts")
@@ -285,7 +286,7 @@ class SpatialDeformer:
             status = "infeasible"
         else:
             status = "budget"
-        return self._result(best, status, iterations, clock, best_start)
+        return self._result(prob, best, status, iterations, clock, best_start)
 
     def _linear_pieces_feasible(self, prob: DeformationProblem, given: Evaluation) -> bool:
         """Whether some plan meets the limits, continuity and goal together (one QP without
@@ -377,10 +378,13 @@ class SpatialDeformer:
         still remove from ``current``'s objective (at least of 1, a squared standard deviation)."""
         return self.gain_tolerance * max(prob.reducible(current.objective), 1.0)
 
-    def _result(self, ev: Evaluation, status: str, iterations: int, clock: Clock, start: str) -> Deformation:
+    def _result(self, prob: DeformationProblem, ev: Evaluation, status: str, iterations: int, clock: Clock,
+                start: str) -> Deformation:
         weights = ev.weights.copy()
         weights.setflags(write=False)
-        return Deformation(weights, ev.min_clearance(), status, iterations, clock.wall(), ev.objective, start)
+        taught = _same_plan(prob, weights, prob.returned())
+        return Deformation(weights, ev.min_clearance(), status, iterations, clock.wall(), ev.objective, start,
+                           taught)
 
 
 def _stationary(current: Evaluation, step, trust: np.ndarray) -> bool:
