@@ -42,6 +42,7 @@ class Continuity:
         self.dq_tol = float(velocity_tol) / self.rate
         self.tolerance = float(tolerance)
         self.A = np.vstack([block_rows(self.phi, self.nq), block_rows(self.dphi, self.nq)])
+        # the rows' basis and joints never change, only their bounds: built once, bounds left empty
         self._template = JointRows.blocks(np.vstack([self.phi, self.dphi]), self.nq, np.zeros(0), np.zeros(0))
         self.target = np.concatenate([self.q_now, self.dq_now])
         self.tol = np.concatenate([np.full(self.nq, self.position_tol), np.full(self.nq, self.dq_tol)])

@@ -62,6 +62,7 @@ class Goal:
         self.rest = np.broadcast_to(np.asarray(rest, dtype=float), (self.nq,)).copy()
         self.phi, self.dphi = promp.basis(1.0), promp.basis(1.0, 1)
         self.A = np.vstack([block_rows(self.phi, self.nq), block_rows(self.dphi, self.nq)])
+        # the rows' basis and joints never change, only their bounds: built once, bounds left empty
         self._template = JointRows.blocks(np.vstack([self.phi, self.dphi]), self.nq, np.zeros(0), np.zeros(0))
         self.target = np.concatenate([goal, np.zeros(self.nq)])
         self.tol = np.concatenate([self.tolerance, self.rest])

@@ -37,7 +37,7 @@ from .goal import Goal
 from .limits import JointLimits
 from .obstacles import ObstacleClearance
 from .path import PathCheck
-from .rows import Rows
+from .rows import AnyRows
 from .self_collision import SELF_ACTIVATION, SelfClearance
 
 
@@ -223,7 +223,7 @@ class DeformationProblem:
                 states[p.name] = p.evaluate(w, jacobian)
         return Evaluation(w, states, self.objective(w))
 
-    def rows(self, ev: Evaluation, trust: np.ndarray) -> list[Rows]:
+    def rows(self, ev: Evaluation, trust: np.ndarray) -> list[AnyRows]:
         """Every piece's rows at ``ev`` (evaluated with Jacobians)."""
         return [p.rows(ev.states[p.name], trust) for p in self.pieces]
 

@@ -37,7 +37,7 @@ import numpy as np
 import proxsuite
 
 from ..errors import InputError
-from .rows import JointRows, Rows
+from .rows import AnyRows, JointRows
 
 INF = 1e20
 ENGINES = ("daqp", "proxqp")
@@ -76,7 +76,7 @@ class StepQP:
         left out; any other must be in the QP."""
         return 2.0 * np.asarray(trust) if self.damped else np.asarray(trust)
 
-    def solve(self, grad: np.ndarray, rows: list[Rows], trust: np.ndarray, active: np.ndarray,
+    def solve(self, grad: np.ndarray, rows: list[AnyRows], trust: np.ndarray, active: np.ndarray,
               tau_max: float, exact: bool = False) -> Step | None:
         """The step for objective gradient ``grad`` (in w), ``rows`` of the pieces, per-weight
         ``trust`` (rad) and ``active`` weights; None if the engine does not solve it.

@@ -89,6 +89,9 @@ class JointRows:
         return cls(basis, joints, n_joints, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), kind)
 
 
+AnyRows = Rows | JointRows  # what a constraint piece's ``rows`` returns
+
+
 def joint_rows(basis_rows: np.ndarray, joints: np.ndarray, n_joints: int) -> np.ndarray:
     """Rows in ``w`` that apply ``basis_rows[r]`` (N,) to joint ``joints[r]``'s weights:
     ``(R, n_joints * N)``, zero elsewhere (weights are joint-major)."""

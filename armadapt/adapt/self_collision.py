@@ -193,7 +193,8 @@ class SelfClearance:
 
     def rows(self, state: SelfState, trust: np.ndarray) -> Rows:
         """Per window after the first, the ``rows_per_window`` tightest pairs a step inside
-        ``trust`` can reach (slack below ``sum_i |dd/dq_i| trust_i`` + 1 mm)."""
+        ``trust`` can reach (slack below ``sum_i |dd/dq_i| trust_i`` + 1 mm; a pair that no
+        joint moves relative to the other is left out: no step changes it)."""
         n_wp, n_pair = state.slack.shape
         a, need = window_rows(state.slack[:, :, None], np.zeros((n_wp, n_pair)), state.jacobian[:, :, None, :],
                               state.sample, self.path.phi_fine, trust_per_joint(trust, self.nq), 0.0,

@@ -29,7 +29,8 @@ One replan:
    move the blocked link), ranked cheaply; the SQP runs from the best, then the next,
    until one converges safe or the budget is spent, or two of them have stalled on the
    same obstruction (in the same or the next window, the same body of the arm or the
-   same part of the person, about as deep): the person is where no start leads around. The best plan found wins.
+   same part of the person, about as deep): the person is where no start leads around.
+   The best plan found wins.
 
 Outcomes (``Deformation.status``): ``"clear"`` (the given weights keep the margin and are
 already optimal: returned unchanged), ``"deformed"`` (new weights: around the person, or
@@ -37,7 +38,8 @@ back toward the taught motion), ``"infeasible"`` (no plan can keep the margin: t
 already inside it, the person is at the goal the motion must reach, or every start
 stalled there; the best plan found is returned), or ``"budget"`` (time ran out first).
 ``min_clearance`` is always the checked lower bound for the returned plan, never an
-estimate.
+estimate; ``taught`` says whether that plan is the taught motion from here (a "clear"
+result may keep a deformation that is still in force).
 """
 
 from __future__ import annotations
