@@ -245,7 +245,7 @@ class Adapter:
         self._a_lim = HEADROOM * np.asarray(robot.acceleration_limit, dtype=float)
         self._j_lim = HEADROOM * np.asarray(robot.jerk_limit, dtype=float)
         self._displacement = np.ascontiguousarray(robot.displacement_bound, dtype=float)
-        self._phase_otg: dict[float, ruckig.Ruckig] = {}
+        self._phase_otg = ruckig.Ruckig(1, 1e-3)  # each cycle sets its own period
         self._phase_in, self._phase_out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
         self._phase_in.control_interface = ruckig.ControlInterface.Velocity
         self._phase_in.target_acceleration, self._phase_in.max_velocity = [0.0], [1e6]
@@ -289,8 +289,10 @@ class Adapter:
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
         warm.update(0.0, np.zeros(3))
         warm.update(0.01, np.zeros(3))
-        # the person's arm at a marker frame (compiled single-arm spheres)
-        self.predictor.arm.spheres_one(np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 0.8]), 0.5, 0.25)
+        # the person's arm at a marker frame (compiled single-arm spheres, and the elbow's error)
+        shoulder, wrist = np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 0.8])
+        self.predictor.arm.spheres_one(shoulder, wrist, 0.5, 0.25)
+        self.predictor.arm.elbow_error(shoulder, wrist)
         if isinstance(self._worker, ProcessWorker):
             decode_reply(encode_result(ReplanResult(0, 0, self.weights, "clear", 0.0, None, None, 0.0)))
 
@@ -670,11 +672,8 @@ class Adapter:
         inp.current_acceleration = [min(max(self.rate_dot, -a_z), a_z)]
         inp.target_velocity = [desired]
         inp.max_acceleration, inp.max_jerk = [a_z], [j_z]
-        otg = self._phase_otg.get(dt)
-        if otg is None:
-            if len(self._phase_otg) > 16:  # a loop whose period keeps changing: keep the cache small
-                self._phase_otg.clear()
-            otg = self._phase_otg[dt] = ruckig.Ruckig(1, round(dt, 9))
+        otg = self._phase_otg
+        otg.delta_time = dt  # a real clock's periods differ by a little every cycle
         if otg.update(inp, out) in (ruckig.Result.Working, ruckig.Result.Finished):
             phase, rate, rate_dot = out.new_position[0], out.new_velocity[0], out.new_acceleration[0]
         else:  # refused: hold the rate

@@ -57,7 +57,7 @@ class JerkLimitedOutput:
         self.a_max = robot.acceleration_limit * headroom
         self.j_max = robot.jerk_limit * headroom
         self.lower, self.upper = np.asarray(robot.lower), np.asarray(robot.upper)
-        self._otg: dict[float, ruckig.Ruckig] = {}
+        self._otg = ruckig.Ruckig(self.nq, 1e-3)  # one generator: each cycle sets its own period
         self._inp = ruckig.InputParameter(self.nq)
         self._out = ruckig.OutputParameter(self.nq)
         self._inp.max_velocity = self.v_max.tolist()
@@ -92,15 +92,6 @@ class JerkLimitedOutput:
     @property
     def at_rest(self) -> bool:
         return bool(np.all(np.abs(self.qd) < 1e-6) and np.all(np.abs(self.qdd) < 1e-4))
-
-    def _generator(self, dt: float) -> ruckig.Ruckig:
-        key = round(dt, 9)
-        otg = self._otg.get(key)
-        if otg is None:
-            if len(self._otg) > 16:  # a loop whose period keeps changing: keep the cache small
-                self._otg.clear()
-            otg = self._otg[key] = ruckig.Ruckig(self.nq, key)
-        return otg
 
     def track(self, dt: float, q, qd, qdd, rate: float = 1.0, rate_dot: float = 0.0) -> Output:
         """Move ``dt`` s toward the target state ``(q, qd, qdd)`` (clipped into the limits);
@@ -150,10 +141,11 @@ class JerkLimitedOutput:
         """One Ruckig step, the new state (3 nq,); synchronised joints first (a straight
         path in joint space), independent joints if that has no numerical solution."""
         inp, out = self._inp, self._out
+        self._otg.delta_time = dt  # a real clock's periods differ by a little every cycle
         for sync in (ruckig.Synchronization.Time, ruckig.Synchronization.No):
             inp.synchronization = sync
             try:
-                result = self._generator(dt).update(inp, out)
+                result = self._otg.update(inp, out)
             except ruckig.RuckigError:  # raised on rare numerical corner cases
                 continue
             if result in (ruckig.Result.Working, ruckig.Result.Finished):

@@ -312,7 +312,7 @@ def test_compact_joint_rows_give_the_qp_of_their_dense_rows(seed, exact):
         assert np.array_equal(a, b)
 
 
-def test_the_limit_and_goal_rows_are_compact_and_match_their_constraints(panda, promp):
+def test_the_continuity_and_goal_rows_are_compact_and_match_their_constraints(panda, promp):
     """The pieces linear in ``w`` emit :class:`JointRows` whose dense form is the
     gradient of their own ``constraint`` (the rows the SLSQP reference uses)."""
     rate = 1.0 / promp.duration

@@ -159,7 +159,7 @@ class PathCheck:
                         self.centers, self.radii, centre, radius)
         # the spheres of a window come as one group of particles per forecast step and sphere of the arm
         self.groups = SphereGroups(m, centre, radius)
-        self.n_particles, self.n_parts = m, n_parts
+        self.n_parts = n_parts  # spheres of the person per particle (groups.size: particles per sphere)
 
     # --------------------------------------------------------- evaluation
     def configurations(self, w) -> np.ndarray:

@@ -45,15 +45,6 @@ class Rows:
     def __len__(self) -> int:
         return len(self.lo)
 
-    @staticmethod
-    def stack(parts, n: int, kind: str) -> Rows:
-        """All rows of ``parts`` of this ``kind`` in one block."""
-        mine = [p for p in parts if p.kind == kind and len(p)]
-        if not mine:
-            return Rows.empty(n, kind)
-        return Rows(np.vstack([p.A for p in mine]), np.concatenate([p.lo for p in mine]),
-                    np.concatenate([p.hi for p in mine]), kind)
-
 
 @dataclass(frozen=True, eq=False)
 class JointRows:

@@ -433,7 +433,7 @@ def _stuck_at(prob: DeformationProblem, ev: Evaluation) -> tuple[int, int, int, 
     window, body = np.unravel_index(int(np.argmin(pc.slack)), pc.slack.shape)
     sphere = int(pc.sphere[window, body, 0])  # a window's spheres: per forecast step, part-major
     path = prob.path
-    part = (sphere // path.n_particles) % path.n_parts if sphere >= 0 else -1
+    part = (sphere // path.groups.size) % path.n_parts if sphere >= 0 else -1
     return int(window), int(body), int(part), float(pc.slack[window, body])
 
 

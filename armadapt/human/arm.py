@@ -119,11 +119,8 @@ class ArmModel:
         """About how far (m, one standard deviation) an estimated elbow may be off: its
         circle's radius times the swivel's spread (rad; the model's unless given)."""
         d = math.dist(np.asarray(shoulder, dtype=float).tolist(), np.asarray(wrist, dtype=float).tolist())
-        l1, l2 = self.upper, self.forearm
-        d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
-        a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
         std = self.swivel_std if swivel_std is None else swivel_std
-        return math.sqrt(max(l1 * l1 - a * a, 0.0)) * std  # the circle's radius (see _circle)
+        return _circle_one(d, self.upper, self.forearm)[1] * std
 
     def chain(self, shoulder, elbow, wrist) -> np.ndarray:
         """Sphere centres (..., P, 3): the wrist, then the forearm's and the upper arm's
@@ -243,15 +240,23 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def _circle_one(d, l1, l2):  # pragma: no cover - compiled
+    """The elbow's circle for a shoulder-wrist distance ``d`` (m): how far along the axis
+    its centre lies from the shoulder, and its radius (``_circle`` for one arm; ``d`` held
+    where the arm can reach)."""
+    d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
+    a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
+    return a, math.sqrt(max(l1 * l1 - a * a, 0.0))
+
+
+@numba.njit(cache=True, nogil=True)
 def _elbow_one(s, w, l1, l2, swivel, side, out):  # pragma: no cover - compiled
     """:meth:`ArmModel.elbow` for one shoulder and wrist (3,), into ``out`` (3,)."""
     vx, vy, vz = w[0] - s[0], w[1] - s[1], w[2] - s[2]
     d = math.sqrt(vx * vx + vy * vy + vz * vz)
-    d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
     scale = 1.0 / max(d, 1e-9)
     ux, uy, uz = vx * scale, vy * scale, vz * scale
-    a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
-    rho = math.sqrt(max(l1 * l1 - a * a, 0.0))
+    a, rho = _circle_one(d, l1, l2)
     nx, ny, nz = uz * ux, uz * uy, -1.0 + uz * uz  # DOWN - (u . DOWN) u
     norm = math.sqrt(nx * nx + ny * ny + nz * nz)
     if norm > 1e-6:
@@ -273,9 +278,7 @@ def _spheres_one(s, w, swivel, swivel_std, hand_radius, sigmas, l1, l2, reach, s
     """:meth:`ArmModel.spheres_one` into ``centres`` (P, 3) and ``radii`` (P,)."""
     vx, vy, vz = w[0] - s[0], w[1] - s[1], w[2] - s[2]
     d = math.sqrt(vx * vx + vy * vy + vz * vz)
-    d_eff = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2 - 1e-6)
-    a = (l1 * l1 - l2 * l2 + d_eff * d_eff) / (2.0 * d_eff)
-    grow = sigmas * max(math.sqrt(max(l1 * l1 - a * a, 0.0)) * swivel_std, 0.0)  # elbow_error, as given
+    grow = sigmas * max(_circle_one(d, l1, l2)[1] * swivel_std, 0.0)  # elbow_error, as given
     lean = max(d - reach * (l1 + l2), 0.0) / max(d, 1e-9)  # shoulder_for
     shoulder = np.empty(3)
     for i in range(3):
