@@ -108,14 +108,15 @@ class RBFBasis:
         """``B_n >= max_z |phi_n^(order)(z)|`` over [0, 1], per basis function (N,).
 
         Orders 0-2 are sampled from the analytic derivatives, order 3 by central
-        differences of the second (step 1e-5, error ~1e-9 relative), on 4001 phases;
+        differences of the second (step 1e-5, error ~1e-9 relative), order 4 by its
+        second differences (step 1e-4, error ~1e-7 relative), on 4001 phases;
         the grid maximum is grown by 2 % for what falls between samples (these are
         smooth functions whose peaks are a few hundredths of a phase wide). With
         ``sum_n phi_n^(k) = 0`` for k >= 1, ``|q^(k)(z)| <= sum_n B_n |w_n - c|`` for any
         constant ``c``: a bound on a joint's derivative between any samples.
         """
-        if order not in (0, 1, 2, 3):
-            raise InputError(f"derivative bound order must be 0-3, got {order!r}")
+        if order not in (0, 1, 2, 3, 4):
+            raise InputError(f"derivative bound order must be 0-4, got {order!r}")
         key = (id(self.centers), self.width, order)
         cached = _BOUNDS.get(key)
         if cached is not None and cached[0] is not self.centers:
@@ -125,9 +126,12 @@ class RBFBasis:
             z = np.linspace(0.0, 1.0, 4001)
             if order < 3:
                 values = self(z, order)
-            else:
+            elif order == 3:
                 step = 1e-5
                 values = (self(z + step, 2) - self(z - step, 2)) / (2.0 * step)
+            else:
+                step = 1e-4
+                values = (self(z + step, 2) - 2.0 * self(z, 2) + self(z - step, 2)) / step**2
             cached = 1.02 * np.abs(values).max(axis=0)
             cached.setflags(write=False)
             _BOUNDS[key] = (self.centers, cached)  # holding the centres keeps their id unique

@@ -56,6 +56,7 @@ SPEC = [
     ("SpatialDeformer", "n_limit_samples", int, 2, 1_000_000, False, False),
     ("SpatialDeformer", "position_tol", float, 0, 1, False, False),
     ("SpatialDeformer", "velocity_tol", float, 0, 1, False, False),
+    ("SpatialDeformer", "acceleration_tol", float, 0, 100, False, False),
     ("SpatialDeformer", "max_iterations", int, 1, 1_000_000, False, False),
     ("SpatialDeformer", "rows_per_window", int, 1, 1000, False, False),
     ("SpatialDeformer", "full_reg", float, 0, 1e6, False, False),

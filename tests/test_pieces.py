@@ -43,15 +43,17 @@ def test_limit_rows_match_finite_differences(panda, promp):
     w = _perturbed(promp, 0)
     state = piece.evaluate(w)
     rows = piece.rows(state, np.full(len(w), 10.0))  # a trust region that reaches every row
-    assert len(rows) == 2 * 32 * promp.n_joints
-    # each row is d(q or dq at a sample)/dw: its value at w + e equals row @ e (exactly linear)
+    n = 32 * promp.n_joints
+    assert len(rows) == 3 * n  # positions, velocities, accelerations
+    # each row is d(q, dq or ddq at a sample)/dw: its value at w + e equals row @ e (exactly linear)
     def values(x):
         s = piece.evaluate(x)
-        return np.concatenate([s.q.T.ravel(), s.dq.T.ravel()])
+        return np.concatenate([s.q.T.ravel(), s.dq.T.ravel(), s.ddq.T.ravel()])
     fd = _fd_rows(values, w)
     k, i = np.meshgrid(np.arange(32), np.arange(promp.n_joints), indexing="ij")
-    order = np.concatenate([i.ravel() * 32 + k.ravel(), 32 * promp.n_joints + i.ravel() * 32 + k.ravel()])
-    assert np.allclose(rows.A, fd[order], atol=1e-7)
+    sample_major = i.ravel() * 32 + k.ravel()
+    order = np.concatenate([sample_major, n + sample_major, 2 * n + sample_major])
+    assert np.allclose(rows.A, fd[order], atol=1e-6 * np.abs(fd).max())
 
 
 def test_limits_hold_between_the_samples(panda, promp):
@@ -61,13 +63,15 @@ def test_limits_hold_between_the_samples(panda, promp):
     w = promp.mu_w.copy()
     state = piece.evaluate(w)
     z = np.linspace(0.0, 1.0, 4000)
-    q, dq = promp.trajectory(w, z), promp.trajectory(w, z, 1)
+    q, dq, ddq = promp.trajectory(w, z), promp.trajectory(w, z, 1), promp.trajectory(w, z, 2)
     for i in range(promp.n_joints):
         # between samples q never exceeds the chord by more than the pad
         chord = np.interp(z, piece.z, state.q[:, i])
         assert np.all(np.abs(q[:, i] - chord) <= state.pad_q[i] + 1e-12)
         chord_v = np.interp(z, piece.z, state.dq[:, i])
         assert np.all(np.abs(dq[:, i] - chord_v) <= state.pad_v[i] + 1e-12)
+        chord_a = np.interp(z, piece.z, state.ddq[:, i])
+        assert np.all(np.abs(ddq[:, i] - chord_a) <= state.pad_a[i] + 1e-12)
 
 
 def test_basis_derivative_bounds_hold_densely(promp):
@@ -77,6 +81,8 @@ def test_basis_derivative_bounds_hold_densely(promp):
         assert np.all(np.abs(basis(z, order)) <= basis.derivative_bound(order)[None, :])
     third = np.gradient(basis(z, 2), z, axis=0)
     assert np.all(np.abs(third[5:-5]) <= basis.derivative_bound(3)[None, :])
+    fourth = np.gradient(third, z, axis=0)
+    assert np.all(np.abs(fourth[5:-5]) <= basis.derivative_bound(4)[None, :])
 
 
 def test_continuity_rows_match_finite_differences(promp):
@@ -85,10 +91,12 @@ def test_continuity_rows_match_finite_differences(promp):
     rows = piece.rows(piece.evaluate(w), np.ones(len(w)))
     def errors(x):
         s = piece.evaluate(x)
-        return np.concatenate([s.position_error, s.velocity_error])
+        return np.concatenate([s.position_error, s.velocity_error, s.acceleration_error])
     fd = _fd_rows(errors, w)
-    assert np.allclose(rows.A, fd, atol=1e-7)
-    err = np.concatenate([piece.evaluate(w).position_error, piece.evaluate(w).velocity_error])
+    assert len(rows) == 3 * promp.n_joints  # positions, velocities, accelerations
+    assert np.allclose(rows.A, fd, atol=1e-6 * np.abs(fd).max())
+    state = piece.evaluate(w)
+    err = np.concatenate([state.position_error, state.velocity_error, state.acceleration_error])
     assert np.allclose(rows.lo, -piece.tol - err) and np.allclose(rows.hi, piece.tol - err)
 
 
@@ -276,9 +284,10 @@ def test_the_limit_rows_aim_inside_after_the_executed_sample(panda, promp):
     trust = np.full(len(w), 10.0)  # every row
     a, b = plain.rows(plain.evaluate(w), trust), aimed.rows(aimed.evaluate(w), trust)
     assert np.array_equal(a.A, b.A)
-    n_q = 32 * promp.n_joints  # position rows first, sample-major, then velocity rows
-    sample = np.tile(np.repeat(np.arange(32), promp.n_joints), 2)
-    room = np.where(np.arange(len(a.lo)) < n_q, 1e-5, 1e-5 / rate) * (sample > 0)
+    n_q = 32 * promp.n_joints  # position rows first, sample-major, then velocity and acceleration rows
+    sample = np.tile(np.repeat(np.arange(32), promp.n_joints), 3)
+    row = np.arange(len(a.lo))
+    room = np.where(row < n_q, 1e-5, np.where(row < 2 * n_q, 1e-5 / rate, 1e-5 / rate**2)) * (sample > 0)
     assert np.allclose(b.lo - a.lo, room, rtol=0, atol=1e-11)
     assert np.allclose(a.hi - b.hi, room, rtol=0, atol=1e-11)
 
@@ -338,13 +347,17 @@ def test_the_compiled_limit_state_and_rows_are_the_definitions(panda, promp, see
     state = piece.evaluate(w)
     assert np.allclose(state.q, promp.trajectory(w, piece.z), rtol=0, atol=1e-12)
     assert np.allclose(state.dq, promp.trajectory(w, piece.z, 1), rtol=0, atol=1e-12)
+    assert np.allclose(state.ddq, promp.trajectory(w, piece.z, 2), rtol=0, atol=1e-9)
     middle = 0.5 * (w.reshape(promp.n_joints, -1).max(axis=1) + w.reshape(promp.n_joints, -1).min(axis=1))
     spread = np.abs(w.reshape(promp.n_joints, -1) - middle[:, None])
     pad = piece.h**2 / 8.0 * spread @ promp.basis.derivative_bound(2)
     pad_v = piece.h**2 / 8.0 * spread @ promp.basis.derivative_bound(3)
+    pad_a = piece.h**2 / 8.0 * spread @ promp.basis.derivative_bound(4)
     assert np.allclose(state.pad_q, pad, rtol=0, atol=1e-15) and np.allclose(state.pad_v, pad_v, rtol=0, atol=1e-15)
+    assert np.allclose(state.pad_a, pad_a, rtol=1e-12, atol=0)
     over = max(np.max(piece.lower + pad - state.q), np.max(state.q - piece.upper + pad),
-               np.max((np.abs(state.dq) - piece.v_max + pad_v) * rate))
+               np.max((np.abs(state.dq) - piece.v_max + pad_v) * rate),
+               np.max((np.abs(state.ddq) - piece.a_max + pad_a) * rate**2))
     assert state.violation == pytest.approx(max(over - piece.tolerance, 0.0), abs=1e-12)
     others = np.array([_perturbed(promp, seed + k, 0.6) for k in range(4)])
     assert np.array_equal(piece.violations(others), [piece.evaluate(x).violation for x in others])
@@ -353,18 +366,20 @@ def test_the_compiled_limit_state_and_rows_are_the_definitions(panda, promp, see
     rows = piece.rows(state, trust)
     step = trust.reshape(promp.n_joints, -1).max(axis=1)
     below, above = state.q - (piece.lower + state.pad_q), (piece.upper - state.pad_q) - state.q
-    v = piece.v_max - state.pad_v
+    v, a = piece.v_max - state.pad_v, piece.a_max - state.pad_a
     near = np.flatnonzero((below < step) | (above < step))
     fast = np.flatnonzero(np.abs(state.dq) + np.abs(piece.dphi).sum(axis=1)[:, None] * step > v)
-    assert len(rows) == len(near) + len(fast) > 0
-    k, i = np.concatenate([near, fast]) // promp.n_joints, np.concatenate([near, fast]) % promp.n_joints
-    is_q = np.arange(len(rows)) < len(near)
+    bent = np.flatnonzero(np.abs(state.ddq) + np.abs(piece.ddphi).sum(axis=1)[:, None] * step > a)
+    assert len(rows) == len(near) + len(fast) + len(bent) > 0
+    chosen = np.concatenate([near, fast, bent])
+    k, i = chosen // promp.n_joints, chosen % promp.n_joints
+    family = np.repeat([0, 1, 2], [len(near), len(fast), len(bent)])  # position, velocity, acceleration
     assert np.array_equal(rows.joints, i)
-    assert np.array_equal(rows.basis, np.where(is_q[:, None], piece.phi[k], piece.dphi[k]))
+    assert np.array_equal(rows.basis, np.choose(family[:, None], [piece.phi[k], piece.dphi[k], piece.ddphi[k]]))
     aim = np.where(k > 0, 1e-5, 0.0)
-    value = np.where(is_q, state.q[k, i], state.dq[k, i])
-    lo = np.where(is_q, piece.lower[i] + state.pad_q[i] + aim, -v[i] + aim / rate)
-    hi = np.where(is_q, piece.upper[i] - state.pad_q[i] - aim, v[i] - aim / rate)
+    value = np.choose(family, [state.q[k, i], state.dq[k, i], state.ddq[k, i]])
+    lo = np.choose(family, [piece.lower[i] + state.pad_q[i] + aim, -v[i] + aim / rate, -a[i] + aim / rate**2])
+    hi = np.choose(family, [piece.upper[i] - state.pad_q[i] - aim, v[i] - aim / rate, a[i] - aim / rate**2])
     assert np.allclose(rows.lo, lo - value, rtol=0, atol=1e-12)
     assert np.allclose(rows.hi, hi - value, rtol=0, atol=1e-12)
 

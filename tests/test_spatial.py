@@ -309,8 +309,9 @@ spheres = st.tuples(st.integers(10, 50), st.floats(-0.12, 0.12), st.floats(-0.12
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(sphere=spheres, phase=st.sampled_from([0.0, 0.1, 0.25]), free_end=st.booleans())
 def test_returned_plans_keep_the_limits_densely(panda, promp, deformer, free, sphere, phase, free_end):
-    """Whatever the deformer returns keeps the joint position and velocity limits at 1000
-    phases along the rest of the motion, and continues the executed plan."""
+    """Whatever the deformer returns keeps the joint position, velocity and acceleration
+    limits (at the rate it was planned for) at 1000 phases along the rest of the motion,
+    and continues the executed plan."""
     k, dx, dy, dz, radius = sphere
     rate = 1.0 / promp.duration
     centre = _ee_path(panda, promp)[k] + [dx, dy, dz]
@@ -321,6 +322,7 @@ def test_returned_plans_keep_the_limits_densely(panda, promp, deformer, free, sp
     qd = promp.trajectory(d.weights, z, 1) * rate
     assert np.all(q >= panda.lower) and np.all(q <= panda.upper)
     assert np.all(np.abs(qd) <= panda.velocity_limit)
+    assert np.all(np.abs(promp.trajectory(d.weights, z, 2)) * rate**2 <= panda.acceleration_limit)
     assert np.abs(q[0] - promp.mean([phase])[0]).max() <= 1e-4 + 1e-6
 
 

@@ -1,12 +1,18 @@
 """Constraint piece: the new plan continues the executed one without a jump.
 
-At the current ``phase`` the plan keeps the executed plan's joint positions and phase
-velocities (the paper's ``epsilon_w`` bound, made a tolerance on what the arm feels):
+At the current ``phase`` the plan keeps the executed plan's joint positions, phase
+velocities and phase accelerations (the paper's ``epsilon_w`` bound, made a tolerance on
+what the arm feels):
 
-    |q_i(phase) - q_given,i(phase)| <= position_tol            (rad)
-    |q_i'(phase) - q_given,i'(phase)| rate <= velocity_tol     (rad/s)
+    |q_i(phase) - q_given,i(phase)| <= position_tol                 (rad)
+    |q_i'(phase) - q_given,i'(phase)| rate <= velocity_tol          (rad/s)
+    |q_i''(phase) - q_given,i''(phase)| rate^2 <= acceleration_tol  (rad/s^2)
 
-Both are linear in ``w``, so the rows are exact.
+All are linear in ``w``, so the rows are exact. The acceleration row is ours: a jerk-
+limited arm cannot follow a step in acceleration at once, and a hand-over that changed a
+UR5's by 8 rad/s^2 (its jerk limit is 160 rad/s^3) left the command 50 ms of catching
+up, in which it fell behind and then, chasing a target that ran away, turned back:
+0.35 rad behind the plan.
 """
 
 from __future__ import annotations
@@ -17,51 +23,63 @@ import numpy as np
 
 from .rows import JointRows, block_rows
 
+ACCELERATION_TOL = 0.5  # rad/s^2 a hand-over may change a joint's acceleration by
+
 
 @dataclass(frozen=True, eq=False)
 class ContinuityState:
     position_error: np.ndarray  # (nq,) rad
     velocity_error: np.ndarray  # (nq,) rad per unit phase
+    acceleration_error: np.ndarray  # (nq,) rad per unit phase^2
     violation: float
 
 
 class Continuity:
-    """Position and velocity at ``phase`` held to those of ``given`` (module docstring)."""
+    """Position, velocity and acceleration at ``phase`` held to those of ``given`` (module
+    docstring)."""
 
     name = "continuity"
 
     def __init__(self, promp, phase: float, given, phase_rate: float, position_tol: float = 1e-4,
-                 velocity_tol: float = 1e-3, tolerance: float = 1e-6):
+                 velocity_tol: float = 1e-3, acceleration_tol: float = ACCELERATION_TOL, tolerance: float = 1e-6):
         self.promp, self.nq = promp, promp.n_joints
         self.phi = promp.basis(float(phase))
         self.dphi = promp.basis(float(phase), 1)
+        self.ddphi = promp.basis(float(phase), 2)
         wm = promp.weight_matrix(given)
-        self.q_now, self.dq_now = wm @ self.phi, wm @ self.dphi
+        self.q_now, self.dq_now, self.ddq_now = wm @ self.phi, wm @ self.dphi, wm @ self.ddphi
         self.rate = float(phase_rate)
         self.position_tol = float(position_tol)
         self.dq_tol = float(velocity_tol) / self.rate
+        self.ddq_tol = float(acceleration_tol) / self.rate**2
         self.tolerance = float(tolerance)
-        self.A = np.vstack([block_rows(self.phi, self.nq), block_rows(self.dphi, self.nq)])
+        basis = np.vstack([self.phi, self.dphi, self.ddphi])
+        self.A = np.vstack([block_rows(b, self.nq) for b in basis])
         # the rows' basis and joints never change, only their bounds: built once, bounds left empty
-        self._template = JointRows.blocks(np.vstack([self.phi, self.dphi]), self.nq, np.zeros(0), np.zeros(0))
-        self.target = np.concatenate([self.q_now, self.dq_now])
-        self.tol = np.concatenate([np.full(self.nq, self.position_tol), np.full(self.nq, self.dq_tol)])
+        self._template = JointRows.blocks(basis, self.nq, np.zeros(0), np.zeros(0))
+        self.target = np.concatenate([self.q_now, self.dq_now, self.ddq_now])
+        self.tol = np.repeat([self.position_tol, self.dq_tol, self.ddq_tol], self.nq)
 
     def evaluate(self, w, jacobian: bool = False) -> ContinuityState:
         wm = self.promp.weight_matrix(w)
-        dp, dv = wm @ self.phi - self.q_now, wm @ self.dphi - self.dq_now
+        dp, dv, da = wm @ self.phi - self.q_now, wm @ self.dphi - self.dq_now, wm @ self.ddphi - self.ddq_now
         over = max(float(np.max(np.abs(dp))) - self.position_tol,
-                   (float(np.max(np.abs(dv))) - self.dq_tol) * self.rate)
-        return ContinuityState(dp, dv, max(over - self.tolerance, 0.0))
+                   (float(np.max(np.abs(dv))) - self.dq_tol) * self.rate,
+                   (float(np.max(np.abs(da))) - self.ddq_tol) * self.rate**2)
+        return ContinuityState(dp, dv, da, max(over - self.tolerance, 0.0))
 
     def rows(self, state: ContinuityState, trust: np.ndarray) -> JointRows:
-        err = np.concatenate([state.position_error, state.velocity_error])
+        err = np.concatenate([state.position_error, state.velocity_error, state.acceleration_error])
         rows = self._template
         return JointRows(rows.basis, rows.joints, self.nq, -self.tol - err, self.tol - err)
 
     def equalities(self) -> tuple[np.ndarray, np.ndarray]:
-        """``E w = e``: the plans that continue the executed one exactly."""
-        return self.A, self.target
+        """``E w = e``: the plans that continue the executed one's position and velocity
+        exactly. (Not its acceleration: with the goal's rows near the end of a motion the
+        system is nearly singular, seven basis functions a joint asked for five values.
+        The acceleration is a tolerance row only.)"""
+        n = 2 * self.nq
+        return self.A[:n], self.target[:n]
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:
         """Every row as ``g(w) >= 0`` and its gradient."""

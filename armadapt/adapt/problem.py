@@ -2,7 +2,7 @@
 
     min_w (w - mu_w)^T D (w - mu_w)
     s.t.  every constraint piece holds:
-          - joint limits (:mod:`~armadapt.adapt.limits`), positions and velocities on the
+          - joint limits (:mod:`~armadapt.adapt.limits`), positions, velocities and accelerations on the
             continuous plan up to the end of the motion, also past the forecast horizon;
           - continuity (:mod:`~armadapt.adapt.continuity`) with the executed plan;
           - optionally the goal (:mod:`~armadapt.adapt.goal`): arrive where taught, at rest;
@@ -32,7 +32,7 @@ from scipy import linalg
 from ..errors import InputError
 from ..prediction import Prediction
 from .clearance import ClearanceState, LinkClearance
-from .continuity import Continuity
+from .continuity import ACCELERATION_TOL, Continuity
 from .goal import Goal
 from .limits import JointLimits
 from .obstacles import ObstacleClearance
@@ -108,7 +108,8 @@ class DeformationProblem:
     """Everything :class:`~armadapt.adapt.spatial.SpatialDeformer` needs at one replan."""
 
     def __init__(self, robot, promp, d_matrix, margin, phase, weights, prediction: Prediction, phase_rate, *,
-                 n_waypoints=30, n_limit_samples=64, position_tol=1e-4, velocity_tol=1e-3, activation=0.3,
+                 n_waypoints=30, n_limit_samples=64, position_tol=1e-4, velocity_tol=1e-3,
+                 acceleration_tol=ACCELERATION_TOL, activation=0.3,
                  hold=0.0, goal=None, goal_tol=None, rest=None, rows_per_window=2, target_slack=2e-3,
                  obstacles=None, self_pairs=None, d_inverse: np.ndarray | None = None):
         if not (np.isfinite(phase_rate) and phase_rate > 0):
@@ -121,7 +122,7 @@ class DeformationProblem:
         self.d_matrix, self.mu, self.given = d_matrix, promp.mu_w, w
         self.nq, self.n_basis = promp.n_joints, promp.n_basis
         self.path = PathCheck(robot, promp, margin, phase, prediction, phase_rate, n_waypoints, activation, hold)
-        self.continuity = Continuity(promp, phase, w, phase_rate, position_tol, velocity_tol)
+        self.continuity = Continuity(promp, phase, w, phase_rate, position_tol, velocity_tol, acceleration_tol)
         self.limits = JointLimits(robot, promp, phase, phase_rate, n_limit_samples)
         self.goal = goal if isinstance(goal, Goal) else None  # a Goal piece is kept as given (a cache's)
         if self.goal is None and goal_tol is not None:

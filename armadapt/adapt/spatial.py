@@ -52,6 +52,7 @@ from .. import checks
 from ..errors import InputError
 from ..obstacle import ObstacleSet
 from .budget import CLOCKS, Clock
+from .continuity import ACCELERATION_TOL
 from .goal import REST_SPEED, Goal, demonstrated_tolerance
 from .obstacles import exempt_pairs
 from .problem import DeformationProblem, Evaluation, inverse_objective_matrix, objective_matrix
@@ -98,8 +99,8 @@ class SpatialDeformer:
     """Whole-arm spatial deformation of a ProMP around predicted human spheres.
 
     ``margin`` (m) is kept on the robot model given (its capsules). ``covariance``:
-    "diag" (the paper's default) or "full". ``position_tol`` (rad) and ``velocity_tol``
-    (rad/s) bound the jump at the current phase. ``trust_region`` (rad) is the first
+    "diag" (the paper's default) or "full". ``position_tol`` (rad), ``velocity_tol``
+    (rad/s) and ``acceleration_tol`` (rad/s^2) bound the jump at the current phase. ``trust_region`` (rad) is the first
     step bound per weight. ``time_budget`` (s) and ``max_iterations`` bound a solve, and
     a safe plan gets at most ``polish`` iterations to lower its objective in one replan,
     ending early, before taking it, when the best step would gain less than
@@ -119,6 +120,7 @@ class SpatialDeformer:
 
     def __init__(self, robot, promp, margin: float = 0.10, covariance: str = "diag", n_waypoints: int = 30,
                  n_limit_samples: int = 64, position_tol: float = 1e-4, velocity_tol: float = 1e-3,
+                 acceleration_tol: float = ACCELERATION_TOL,
                  trust_region: float = 0.3, max_iterations: int = 40, time_budget: float = 0.01,
                  clock: str = "wall", init_from_demos: bool = True, rows_per_window: int = 2,
                  full_reg: float = 0.05, restarts: int = 4, polish: int = 1, gain_tolerance: float = 0.02,
@@ -136,6 +138,7 @@ class SpatialDeformer:
         n_limit_samples = checks.integer(n_limit_samples, "n_limit_samples", low=2, owner=who)
         position_tol = checks.number(position_tol, "position_tol", low=0.0, high=1.0, owner=who)
         velocity_tol = checks.number(velocity_tol, "velocity_tol", low=0.0, high=1.0, owner=who)
+        acceleration_tol = checks.number(acceleration_tol, "acceleration_tol", low=0.0, high=100.0, owner=who)
         max_iterations = checks.integer(max_iterations, "max_iterations", low=1, owner=who)
         rows_per_window = checks.integer(rows_per_window, "rows_per_window", low=1, high=1000, owner=who)
         full_reg = checks.number(full_reg, "full_reg", low=0.0, high=1e6, owner=who)
@@ -161,7 +164,8 @@ class SpatialDeformer:
         h_scaled = 2.0 * self.scale[:, None] * self.d_matrix * self.scale[None, :]
         self.qp = StepQP(h_scaled, self.scale)
         self.options = dict(n_waypoints=n_waypoints, n_limit_samples=n_limit_samples, position_tol=position_tol,
-                            velocity_tol=velocity_tol, rows_per_window=rows_per_window)
+                            velocity_tol=velocity_tol, acceleration_tol=acceleration_tol,
+                            rows_per_window=rows_per_window)
         self.trust_region = float(trust_region)
         self.max_iterations = int(max_iterations)
         self.time_budget, self.clock = float(time_budget), clock
