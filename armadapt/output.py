@@ -32,6 +32,13 @@ import ruckig
 from .errors import InputError
 
 HEADROOM = 0.98  # share of each limit Ruckig may use
+# Tracking (position interface), each joint on its own time-optimal course: synchronised,
+# every joint waited for the slowest one's arrival and fell behind its own target (in
+# hybrid mode on the UR5 0.09 rad behind, on the SO-101 0.10 rad; on their own 4 and
+# 3 mrad). Braking (velocity interface), the joints come to rest together: the slowest
+# one sets the time of the stop either way, and together they stop along their direction.
+_SYNC = {ruckig.ControlInterface.Position: (ruckig.Synchronization.No, ruckig.Synchronization.Time),
+         ruckig.ControlInterface.Velocity: (ruckig.Synchronization.Time, ruckig.Synchronization.No)}
 
 
 @dataclass(frozen=True)
@@ -138,20 +145,18 @@ class JerkLimitedOutput:
         return cmd
 
     def _solve(self, dt: float) -> np.ndarray | None:
-        """One Ruckig step, the new state (3 nq,); synchronised joints first (a straight
-        path in joint space), independent joints if that has no numerical solution."""
+        """One Ruckig step, the new state (3 nq,), with the interface's synchronisation
+        first and the other if that has no numerical solution (see ``_SYNC``)."""
         inp, out = self._inp, self._out
         self._otg.delta_time = dt  # a real clock's periods differ by a little every cycle
-        for sync in (ruckig.Synchronization.Time, ruckig.Synchronization.No):
+        for sync in _SYNC[inp.control_interface]:
             inp.synchronization = sync
             try:
                 result = self._otg.update(inp, out)
             except ruckig.RuckigError:  # raised on rare numerical corner cases
                 continue
             if result in (ruckig.Result.Working, ruckig.Result.Finished):
-                inp.synchronization = ruckig.Synchronization.Time
                 return np.array(out.new_position + out.new_velocity + out.new_acceleration)
-        inp.synchronization = ruckig.Synchronization.Time
         return None
 
     def _fallback_brake(self, dt: float):
