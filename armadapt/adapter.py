@@ -63,7 +63,7 @@ import numpy as np
 import ruckig
 
 from . import checks
-from .adapt.ssm import SpeedSeparationMonitor
+from .adapt.ssm import MinHold, SpeedSeparationMonitor
 from .basis import joint_state_at
 from .errors import ArmadaptError, InputError
 from .human.kalman import HandFilter
@@ -86,6 +86,8 @@ STOP_FRACTION = 2e-3  # of the nominal rate: below this the arm counts as stoppe
 MOVE_FRACTION = 5e-2  # of the nominal rate: above this a stopped arm counts as moving again
 SLOW_FRACTION = 0.98  # of the nominal rate: below this (and not speeding up) the arm is slowing
 SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at rest moves again
+SSM_HOLD = 0.2  # s: the speed-and-separation cap is the lowest of this long (it follows a marker's noise)
+CLOCK_EPS = 1e-9  # s: a hand-over due at a sum of periods is due at the cycle that rounds just below it
 HEADROOM = 0.9  # share of the joint limits the phase may use (the joint filter keeps the rest)
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
@@ -273,6 +275,7 @@ class Adapter:
         self._closed = False
         self._person: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._rest_clearance: tuple | None = None
+        self._ssm_hold = MinHold(SSM_HOLD)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -361,7 +364,7 @@ class Adapter:
             self._next_motion()
             if self.done:
                 return self._emit(dt, Word.DONE, Reason.NONE)
-        ask = t >= self.next_replan
+        ask = t >= self.next_replan - CLOCK_EPS
         if ask:
             self._take_over()
             self.next_replan = max(self.next_replan + self.replan_period, t)
@@ -370,7 +373,7 @@ class Adapter:
             ask, self._ask_next = True, False
         desired, word, reasons = self._desired_rate()
         if ask:
-            self._ask(desired)  # the arm heads for this rate: the hand-over state follows from it
+            self._ask(desired, dt)  # the arm heads for this rate: the hand-over state follows from it
         self._advance(desired, dt)
         if self.phase >= 1.0:
             self._finish_motion(t)
@@ -425,6 +428,7 @@ class Adapter:
         self.plan_status = "clear"
         self.plan_taught = True  # the plan is the taught motion (no deformation in force)
         self._stopped_since, self._going_on = None, False
+        self._ssm_hold.reset()  # the cap belongs to the path: a new motion starts without it
 
     def _next_motion(self) -> None:
         self.dwell_until = None
@@ -473,18 +477,23 @@ class Adapter:
         elif health.late and self._fault is Reason.NONE:
             self._fault = Reason.WORKER_LATE
 
-    def _ask(self, desired: float) -> None:
+    def _ask(self, desired: float, dt: float) -> None:
         """Ask for the plan of the next hand-over, one period from now, for the arm as it
-        will be then: its rate heading for ``desired`` within the phase's limits."""
+        will be then: its rate heading for ``desired`` within the phase's limits. The
+        phase has not yet moved over this cycle's ``dt``: the hand-over's phase is
+        ``period + dt`` ahead of it (one cycle short, the new plan continued the old one
+        at a phase the arm had already passed, and the hand-over jumped by up to
+        0.07 rad/s on a UR5)."""
         if self._worker is None or not self.predictor.filter.initialized:
             return
         self._watch()
         self._request_id += 1
         period = self.next_replan - self._t  # to the hand-over
+        ahead = period + max(dt, 0.0)  # from the phase's time to the hand-over's
         a_z, _ = self._phase_limits()
-        rate = min(max(desired, self.rate - a_z * period), self.rate + a_z * period)
+        rate = min(max(desired, self.rate - a_z * ahead), self.rate + a_z * ahead)
         request = ReplanRequest(
-            self._request_id, self._epoch, self.motion, min(self.phase + 0.5 * (self.rate + rate) * period, 1.0),
+            self._request_id, self._epoch, self.motion, min(self.phase + 0.5 * (self.rate + rate) * ahead, 1.0),
             rate, self._t + period, self._nominal(), self.weights.copy(), self.goal,
             None if isinstance(self._worker, ProcessWorker) else self.predictor.forecast_state(),
             self.horizon, self.forecast_dt, self.n_particles,
@@ -596,7 +605,14 @@ class Adapter:
     def _ssm_cap(self) -> float:
         """The speed-and-separation cap on the phase rate, by approach speeds along the
         line between the arm's and the person's closest points (ISO/TS 15066; see
-        :class:`~armadapt.adapt.ssm.SpeedSeparationMonitor`)."""
+        :class:`~armadapt.adapt.ssm.SpeedSeparationMonitor`), held at its lowest of the
+        last ``SSM_HOLD`` s (:class:`~armadapt.adapt.ssm.MinHold`): the marker's noise in
+        the hand's velocity moves the cap up and down every cycle, and the arm would
+        follow it."""
+        return self._ssm_hold(self._t, self._ssm_cap_now())
+
+    def _ssm_cap_now(self) -> float:
+        """The cap from this cycle's separation and approach speeds alone."""
         if not self.predictor.filter.initialized:
             return math.inf
         now = self._plan_now()
@@ -688,9 +704,16 @@ class Adapter:
         nominal rate, moving again only above ``MOVE_FRACTION``; and on slowing: below
         ``SLOW_FRACTION`` of it and not speeding up, slowing until the rate is back above
         it (a speed-and-separation cap that follows a marker's noise moves the rate up and
-        down by a little: one slow-down, not a stutter of slowing and executing)."""
+        down by a little: one slow-down, not a stutter of slowing and executing). A hard
+        stop the schedule asks of an arm already slowing or stopped below
+        ``MOVE_FRACTION`` of the nominal rate keeps that word: there is nothing left to
+        brake hard (a schedule re-solved at each replan near the stop says "hard_stop"
+        and "slowing" in turn)."""
         nominal = self._nominal()
         moving_words = (Word.EXECUTING, Word.DEFORMED, Word.SLOWING, Word.RESUMING)
+        if word is Word.HARD_STOP and self._word_state in (Word.SLOWING, Word.STOPPED) \
+                and self.rate < MOVE_FRACTION * nominal:
+            word = self._word_state  # nearly at rest already: nothing left to brake hard
         if word in moving_words:
             stopped = self._word_state is Word.STOPPED
             if self.rate < STOP_FRACTION * nominal or (stopped and self.rate < MOVE_FRACTION * nominal):

@@ -363,3 +363,30 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     assert adapter.completed == 1
     assert closest > 0.02
     assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
+
+
+def test_a_sharp_detour_on_an_so101_keeps_the_command_inside_its_limits():
+    """An SO-101 (URDF alone, the default limits 10 rad/s^2 and 200 rad/s^3) deforming
+    around a parked hand: its detours once asked for 2.5 times its acceleration limit at
+    the nominal rate (no acceleration rows in the deformation), the output fell 0.9 rad
+    behind, overshot and met a position limit at 4 rad/s (126 times the jerk limit). The
+    command stream keeps every limit and is never corrected, and the arm finishes."""
+    from armadapt.bench.obstacles import taught_motion
+    from armadapt.output import limit_ratios
+
+    robot = aa.Robot.from_urdf(ERD + "so_arm_description/urdf/so101.urdf")
+    promp = taught_motion(robot, np.random.default_rng(5))
+    hand = robot.tool_position(promp.mean([0.5])[0]) + [0.0, 0.0, -0.05]
+    adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), "spatial", deformer_options={"clock": "modelled"},
+                         repeat=False)
+    rng = np.random.default_rng(0)
+    qs, limited = [], 0
+    for k in range(1000):
+        t = (k + 1) * 0.01
+        cmd = adapter.step(t, hand + rng.normal(0.0, 0.003, 3) if t < 6.0 else hand + [0.0, 2.5, 0.8])
+        qs.append(cmd.q)
+        limited += bool(cmd.status.reasons & Reason.LIMITED)
+    adapter.close()
+    assert limited == 0
+    assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
+    assert adapter.completed == 1

@@ -31,6 +31,7 @@ as the clearance to keep in place of ``C``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from .. import checks
@@ -84,3 +85,29 @@ class SpeedSeparationMonitor:
         """Largest phase rate (1/s) for a path whose fastest point moves
         ``speed_per_phase`` m per unit phase."""
         return self.max_robot_speed(separation, human_speed) / max(speed_per_phase, 1e-9)
+
+
+class MinHold:
+    """The smallest value given over the last ``window`` seconds: a value that falls is
+    followed at once, one that rises only once it has stayed up for ``window``. A
+    speed-and-separation cap computed from a marker's noisy velocity moves up and down
+    every cycle while the arm passes a person; held, it slows the arm once and lets it
+    speed up once, never less cautious than the cap itself. (A monotonic queue: each
+    value enters and leaves once.)"""
+
+    def __init__(self, window: float):
+        self.window = checks.duration(window, "window", owner="MinHold")
+        self._queue: deque[tuple[float, float]] = deque()  # (time, value), values rising front to back
+
+    def reset(self) -> None:
+        self._queue.clear()
+
+    def __call__(self, t: float, value: float) -> float:
+        """The smallest of ``value`` (given at ``t`` s) and the values of the last ``window`` s."""
+        queue = self._queue
+        while queue and queue[-1][1] >= value:
+            queue.pop()
+        queue.append((t, value))
+        while queue[0][0] < t - self.window:
+            queue.popleft()
+        return queue[0][1]
