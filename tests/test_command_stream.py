@@ -334,7 +334,8 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     most once (it used to stop and go at the margin with the marker's noise, 6 times on
     the Kinova), goes on and finishes, never touches the hand (mesh model), and its
     command stream keeps every limit. The status changes stay few: a deformation kept
-    unchanged by a replan is still "deformed", not "executing" (UR5: 22 changes before)."""
+    unchanged by a replan is still "deformed", not "executing" (UR5: 22 changes before).
+    The command stays near the plan it follows."""
     from armadapt.bench.obstacles import taught_motion
     from armadapt.output import limit_ratios
 
@@ -345,7 +346,7 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), mode, deformer_options={"clock": "modelled"},
                          repeat=False)
     rng = np.random.default_rng(0)
-    words, qs, closest = [], [], np.inf
+    words, qs, closest, behind = [], [], np.inf, 0.0
     for k in range(1000):
         t = (k + 1) * 0.01
         parked = t < 6.0
@@ -353,9 +354,15 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
         cmd = adapter.step(t, sample)
         words.append(cmd.status.word)
         qs.append(cmd.q)
+        planned = adapter.motions[adapter.motion].trajectory(adapter.weights, [cmd.phase])[0]
+        behind = max(behind, float(np.abs(cmd.q - planned).max()))
         if parked and k % 5 == 0:
             closest = min(closest, mesh.clearance(cmd.q, [hand], 0.0).min)
     adapter.close()
+    # the command follows the plan that was checked for clearance: hybrid on the UR5 was
+    # 0.35 rad behind it (joints synchronised, hand-overs that stepped the acceleration);
+    # spatial still falls up to 0.2 rad behind where a detour asks for near the jerk limit
+    assert behind <= (0.3 if mode == "spatial" else 0.02), behind
     during = words[:600]
     stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)
     changes = sum(a is not b for a, b in zip(during, during[1:]))
