@@ -125,21 +125,26 @@ def _dense_min(robot, promp, w, centre, radius, phase) -> float:
 
 
 def _within_limits(robot, promp, w, phase) -> bool:
+    """Positions, and velocities and accelerations at the taught rate, inside 90 % of the
+    limits at 1000 phases (the deformer keeps all three)."""
     z = np.linspace(phase, 1.0, 1000)
     q = promp.trajectory(w, z)
     qd = promp.trajectory(w, z, 1) / promp.duration
+    qdd = promp.trajectory(w, z, 2) / promp.duration**2
     return bool(np.all(q >= robot.lower + 2e-3) and np.all(q <= robot.upper - 2e-3)
-                and np.all(np.abs(qd) <= 0.9 * robot.velocity_limit))
+                and np.all(np.abs(qd) <= 0.9 * robot.velocity_limit)
+                and np.all(np.abs(qdd) <= 0.9 * robot.acceleration_limit))
 
 
 def _matched(promp, w, phase) -> np.ndarray:
     """``w`` moved (smallest change in the ProMP's own metric) to match the taught
-    motion's position and phase velocity at ``phase`` and at the end, so that a replan
-    that starts there can take it without a jump, and it ends where the motion ends."""
+    motion's position, phase velocity and phase acceleration at ``phase`` and its
+    position and phase velocity at the end, so that a replan that starts there can take
+    it without a jump (the deformer's continuity), and it ends where the motion ends."""
     nq, n = promp.n_joints, promp.n_basis
     rows = []
-    for z in (phase, 1.0):
-        for basis_row in (promp.basis(z), promp.basis(z, 1)):
+    for z, derivatives in ((phase, (0, 1, 2)), (1.0, (0, 1))):
+        for basis_row in (promp.basis(z, k) for k in derivatives):
             for i in range(nq):
                 row = np.zeros(nq * n)
                 row[i * n:(i + 1) * n] = basis_row
