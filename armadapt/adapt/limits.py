@@ -14,7 +14,7 @@ M4_i``, where ``M_k,i = sum_n B_k,n |w_in - c_i|`` bounds ``|q_i^(k)|`` on [0, 1
 (:meth:`~armadapt.RBFBasis.derivative_bound`, ``c_i`` the middle of the joint's weight
 range), the limits hold on the continuous plan. (Without the acceleration rows a
 deformation around a hand asked an SO-101 for 2.5 times its acceleration limit at its
-nominal rate: the jerk-limited output fell 0.9 rad behind the plan, overshot, and met
+nominal rate: the jerk-limited output fell behind the plan, overshot it by up to 1.6 rad and met
 a position limit at 4 rad/s.) The rows are exact (linear in ``w``); the pads are taken
 at the iterate and re-checked at the next one. Since they move with the weights, the
 rows aim ``aim`` inside (rad, rad/s, rad/s^2) at every sample after the first (the
