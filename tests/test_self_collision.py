@@ -113,7 +113,7 @@ def test_deformations_on_other_arms_keep_their_pairs_apart(arm):
     from armadapt.bench.obstacles import case_suite
 
     robot = aa.Robot.load(arm)
-    cases = case_suite({arm: (robot, robot.with_collision("mesh"))}, 4, seed=11)
+    cases = case_suite({arm: (robot, robot.with_collision("mesh"))}, 4, seed=12)
     assert len(cases) == 4
     pairs = np.asarray(robot.self_pairs).reshape(-1, 2)
     for case in cases:

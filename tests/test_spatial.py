@@ -79,7 +79,7 @@ def test_sphere_near_the_elbow_only_on_the_pick_and_place_motion(panda, panda_me
 
 # (link, seed, largest joint move of the generated motion, tool distance): generated
 # elbow cases (the generator turns most candidates down, see armadapt.bench.obstacles)
-ELBOWS = {"xarm7": ("link4", 34, 1.8, 0.25), "ur5": ("forearm_link", 20, 1.5, 0.3)}
+ELBOWS = {"xarm7": ("link4", 34, 1.8, 0.25), "ur5": ("forearm_link", 76, 1.5, 0.3)}
 
 
 @pytest.mark.parametrize("arm", sorted(ELBOWS))
