@@ -334,8 +334,9 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     most once (it used to stop and go at the margin with the marker's noise, 6 times on
     the Kinova), goes on and finishes, never touches the hand (mesh model), and its
     command stream keeps every limit. The status changes stay few: a deformation kept
-    unchanged by a replan is still "deformed", not "executing" (UR5: 22 changes before).
-    The command stays near the plan it follows."""
+    unchanged by a replan is still "deformed", not "executing" (UR5: 22 changes before),
+    and the speed-and-separation cap is held at its lowest of 0.2 s (it followed the
+    marker's noise). The command stays near the plan it follows."""
     from armadapt.bench.obstacles import taught_motion
     from armadapt.output import limit_ratios
 
@@ -366,7 +367,7 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     during = words[:600]
     stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)
     changes = sum(a is not b for a, b in zip(during, during[1:]))
-    assert stops <= 1 and changes <= 14, during
+    assert stops <= 1 and changes <= 10, during  # without the held cap: UR5 spatial and Kinova hybrid more
     assert adapter.completed == 1
     assert closest > 0.02
     assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
