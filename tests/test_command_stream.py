@@ -376,8 +376,8 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
 def test_a_sharp_detour_on_an_so101_keeps_the_command_inside_its_limits():
     """An SO-101 (URDF alone, the default limits 10 rad/s^2 and 200 rad/s^3) deforming
     around a parked hand: its detours once asked for 2.5 times its acceleration limit at
-    the nominal rate (no acceleration rows in the deformation), the output fell 0.9 rad
-    behind, overshot and met a position limit at 4 rad/s (126 times the jerk limit). The
+    the nominal rate (no acceleration rows in the deformation), the output overshot the
+    plan by up to 1.6 rad and met a position limit at 4 rad/s (126 times the jerk limit). The
     command stream keeps every limit and is never corrected, and the arm finishes."""
     from armadapt.bench.obstacles import taught_motion
     from armadapt.output import limit_ratios

@@ -9,10 +9,10 @@ what the arm feels):
     |q_i''(phase) - q_given,i''(phase)| rate^2 <= acceleration_tol  (rad/s^2)
 
 All are linear in ``w``, so the rows are exact. The acceleration row is ours: a jerk-
-limited arm cannot follow a step in acceleration at once, and a hand-over that changed a
-UR5's by 8 rad/s^2 (its jerk limit is 160 rad/s^3) left the command 50 ms of catching
-up, in which it fell behind and then, chasing a target that ran away, turned back:
-0.35 rad behind the plan.
+limited arm cannot follow a step in acceleration at once: after hand-overs a UR5's
+command was about 8 rad/s^2 off its target's acceleration (its jerk limit is
+160 rad/s^3, some 50 ms of catching up), fell behind and then, chasing a target that
+ran away, turned back: 0.35 rad behind the plan in hybrid mode.
 """
 
 from __future__ import annotations

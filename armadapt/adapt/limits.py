@@ -198,22 +198,24 @@ def _limit_row_kernel(q, dq, ddq, pad_q, pad_v, pad_a, lower, upper, v_max, a_ma
                 low[r] = aim - (q[k, i] - (lower[i] + pad_q[i]))
                 high[r] = (upper[i] - pad_q[i]) - q[k, i] - aim
                 r += 1
-    for k in range(n_samples):
-        for i in range(nq):
-            if velocity[k, i]:
-                basis[r] = dphi[k]
-                joints[r] = i
-                aim, v = aim_v[k * nq + i], v_max[i] - pad_v[i]
-                low[r] = aim - v - dq[k, i]
-                high[r] = v - dq[k, i] - aim
-                r += 1
-    for k in range(n_samples):
-        for i in range(nq):
-            if acceleration[k, i]:
-                basis[r] = ddphi[k]
-                joints[r] = i
-                aim, a = aim_a[k * nq + i], a_max[i] - pad_a[i]
-                low[r] = aim - a - ddq[k, i]
-                high[r] = a - ddq[k, i] - aim
-                r += 1
+    r = _bound_rows(velocity, dq, v_max - pad_v, aim_v, dphi, r, basis, joints, low, high)
+    _bound_rows(acceleration, ddq, a_max - pad_a, aim_a, ddphi, r, basis, joints, low, high)
     return basis, joints, low, high
+
+
+@numba.njit(cache=True, nogil=True)
+def _bound_rows(chosen, value, bound, aim, basis_rows, r, basis, joints, low, high):  # pragma: no cover
+    """Rows ``r, r + 1, ...`` of :func:`_limit_row_kernel` for the ``chosen`` (K, nq)
+    samples of ``|value| <= bound`` (a derivative of the plan, its bound per joint),
+    each aiming ``aim`` inside; the next free row."""
+    n_samples, nq = value.shape
+    for k in range(n_samples):
+        for i in range(nq):
+            if chosen[k, i]:
+                basis[r] = basis_rows[k]
+                joints[r] = i
+                room = aim[k * nq + i]
+                low[r] = room - bound[i] - value[k, i]
+                high[r] = bound[i] - value[k, i] - room
+                r += 1
+    return r
