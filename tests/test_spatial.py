@@ -402,8 +402,9 @@ def test_the_stuck_part_of_the_person_is_the_nearest_spheres(panda, promp):
 
 def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch):
     """On the crossing bench's replans (the shipped motion, hands reaching across it),
-    every search that two stalled starts ended early (34 of 248) finds no safe plan either
-    when all its starts are run, with twenty times the budget: the rule saves time and
+    every search that two stalled starts ended early (37 of 248) finds no safe plan either
+    when all its starts (the same previous plan among them) are run, with twenty times
+    the budget: the rule saves time and
     loses nothing the search could have found. (With five times as many starts, one of
     the 34 would have been found after 128 iterations: far outside any budget.)"""
     from armadapt.adapt import spatial
@@ -426,17 +427,19 @@ def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch)
 
     def watched(phase, weights, prediction, rate):
         ended.clear()
+        previous = deformer.previous
         result = solve(phase, weights, prediction, rate)
         if any(ended):
-            stopped.append((result.status, (phase, np.array(weights), prediction, rate)))
+            stopped.append((result.status, previous, (phase, np.array(weights), prediction, rate)))
         return result
 
     deformer.solve = watched
     replans(deformer, promp, crossing_scenes(promp, robot, 4, seed=0), np.random.default_rng(0))
-    assert len(stopped) >= 20 and all(status == "infeasible" for status, _ in stopped)
+    assert len(stopped) >= 20 and all(status == "infeasible" for status, _, _ in stopped)
     monkeypatch.setattr(spatial, "_agree", lambda stuck: False)
     patient = SpatialDeformer(robot, promp, time_budget=0.2, **MODELLED)
-    for _, (phase, weights, prediction, rate) in stopped:
+    for _, previous, (phase, weights, prediction, rate) in stopped:
+        patient.previous = previous  # the same starts as the search that stopped
         assert patient.solve(phase, weights, prediction, rate).status != "deformed"
 
 
