@@ -402,7 +402,7 @@ def test_the_stuck_part_of_the_person_is_the_nearest_spheres(panda, promp):
 
 def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch):
     """On the crossing bench's replans (the shipped motion, hands reaching across it),
-    every search that two stalled starts ended early (37 of 248) finds no safe plan either
+    every search that two stalled starts ended early (34 of 248) finds no safe plan either
     when all its starts (the same previous plan among them) are run, with twenty times
     the budget: the rule saves time and
     loses nothing the search could have found. (With five times as many starts, one of
