@@ -362,7 +362,8 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     adapter.close()
     # the command follows the plan that was checked for clearance: hybrid on the UR5 was
     # 0.35 rad behind it (joints synchronised, hand-overs that stepped the acceleration);
-    # spatial still falls up to 0.2 rad behind where a detour asks for near the jerk limit
+    # spatial still falls up to 0.2 rad behind: the output aims at where its moving target
+    # is, not where it goes (the plan's jerk stays under 0.41 of the limit; see issue 13's note)
     assert behind <= (0.3 if mode == "spatial" else 0.02), behind
     during = words[:600]
     stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)

@@ -404,9 +404,9 @@ def test_a_search_ended_by_agreeing_stalls_had_nothing_left_to_find(monkeypatch)
     """On the crossing bench's replans (the shipped motion, hands reaching across it),
     every search that two stalled starts ended early (34 of 248) finds no safe plan either
     when all its starts (the same previous plan among them) are run, with twenty times
-    the budget: the rule saves time and
-    loses nothing the search could have found. (With five times as many starts, one of
-    the 34 would have been found after 128 iterations: far outside any budget.)"""
+    the budget: the rule saves time and loses nothing the search could have found. (With
+    five times as many starts, one of the 34 would have been found after 128 iterations:
+    far outside any budget.)"""
     from armadapt.adapt import spatial
     from armadapt.bench.crossing import load_motion
     from armadapt.bench.spatial import replans
