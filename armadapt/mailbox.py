@@ -14,10 +14,14 @@ Layout of the block (little-endian)::
     [16:20) CRC-32 of the payload (uint32)
     [24:)   payload
 
-A reader copies the header and the payload and accepts them only if the sequence
-number was even and unchanged across the copy and the CRC matches (a seqlock whose
-checksum also catches a torn read on a CPU that reorders stores): a message is either
-read whole or not at all. Messages are pickled by the caller.
+The writer marks the sequence number odd, writes the payload, its length and CRC, and
+only then the even sequence number, in a store of its own. A reader copies the header
+and the payload and accepts them only if the sequence number was even and unchanged
+across the copy and the CRC matches (a seqlock whose checksum also catches a torn read
+on a CPU that reorders stores): a message is either read whole or not at all. (With
+the whole header in one store, a reader once saw the first message's even sequence
+number beside the empty block's zero length and zero CRC, which is the CRC of nothing,
+and handed out an empty message.) Messages are pickled by the caller.
 """
 
 from __future__ import annotations
@@ -74,8 +78,9 @@ class Mailbox:
         seq = self._seq + 1  # odd: writing
         struct.pack_into("<Q", self._buf, 0, seq)
         self._buf[_PAYLOAD:_PAYLOAD + n] = payload
+        struct.pack_into("<QI", self._buf, 8, n, zlib.crc32(payload))  # length and checksum, still odd
         self._seq = seq + 1
-        _HEADER.pack_into(self._buf, 0, self._seq, n, zlib.crc32(payload))
+        struct.pack_into("<Q", self._buf, 0, self._seq)  # even, last: published
 
     def get(self) -> bytes | None:
         """The newest message if it is new since the last ``get``, else None."""

@@ -145,6 +145,35 @@ def test_a_torn_message_is_not_read():
         box.close()
 
 
+
+def test_a_reader_between_any_two_of_the_writers_stores_sees_nothing_or_the_whole(monkeypatch):
+    """The sequence number is published last, in a store of its own: a reader that looks
+    after each of the writer's stores gets nothing or the whole message, never a length
+    and checksum of the block before (the first message's even number beside the empty
+    block's zero length and zero CRC once came out as an empty message)."""
+    import struct
+
+    from armadapt import mailbox
+
+    box = Mailbox.create(64)
+    reader = Mailbox.attach(box.name)
+    seen = []
+    pack_into = struct.pack_into
+
+    def looking(fmt, buf, offset, *values):
+        pack_into(fmt, buf, offset, *values)
+        seen.append(reader.get())
+
+    monkeypatch.setattr(mailbox.struct, "pack_into", looking)
+    try:
+        for message in (b"first", b"second message"):
+            seen.clear()
+            box.put(message)
+            assert [m for m in seen if m is not None] == [message]
+    finally:
+        reader.close()
+        box.close()
+
 def _write_samples(name, n):
     ring = SampleRing.attach(name)
     for k in range(n):
