@@ -89,6 +89,14 @@ SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at res
 SSM_HOLD = 0.2  # s: the speed-and-separation cap is the lowest of this long (it follows a marker's noise)
 CLOCK_EPS = 1e-9  # s: a hand-over due at a sum of periods is due at the cycle that rounds just below it
 HEADROOM = 0.9  # share of the joint limits the phase may use (the joint filter keeps the rest)
+# share of the jerk limits the phase's own jerk ``q' r''`` may use when it speeds up:
+# the rest of the target's jerk (``q''' r^3 + 3 q'' r r'``) is not bounded by it, and the
+# output follows the target exactly only while that keeps the limits
+# (output.JerkLimitedOutput._follow). With a hand parked on the path of a UR5, an xArm 7,
+# an SO-101 and a Kinova, resuming with 0.9 of the jerk limit left the command 0.03-0.31 rad
+# behind the plan in spatial mode; with 0.3, at most 0.09 rad. Braking keeps ``HEADROOM``
+# (and the stop decisions its braking distance)
+PHASE_JERK = 0.3
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
 
@@ -512,6 +520,9 @@ class Adapter:
             self.weights = kernel_vector(result.weights)  # a decoded plan is already the adapter's own copy
             self.plan_status = result.status or self.plan_status
             self.plan_taught = result.taught
+            # the phase has not moved yet this cycle: the new plan where last cycle's target was
+            q, dq, ddq = self._plan_now().state
+            self.output.rebase(q, dq, ddq, self.rate, self.rate_dot)
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"
         if result.schedule is not None:
@@ -687,6 +698,8 @@ class Adapter:
         inp.current_position, inp.current_velocity = [self.phase], [self.rate]
         inp.current_acceleration = [min(max(self.rate_dot, -a_z), a_z)]
         inp.target_velocity = [desired]
+        if desired > self.rate:  # speeding up: gently (see PHASE_JERK); braking: as hard as allowed
+            j_z *= PHASE_JERK / HEADROOM
         inp.max_acceleration, inp.max_jerk = [a_z], [j_z]
         otg = self._phase_otg
         otg.delta_time = dt  # a real clock's periods differ by a little every cycle

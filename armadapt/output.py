@@ -16,6 +16,15 @@ hand-overs, stops and motion changes; ``brake`` brings the arm to rest as fast a
 limits allow (velocity control to zero). Averages of bounded derivatives are bounded,
 so the finite differences of the commands stay within the limits too.
 
+Ruckig alone aims at a state that stands still, and behind a moving target it may back
+off for a run-up (a UR5's command fell 0.58 rad behind its plan that way). So while the
+command is near its target, the command *follows* it: the target plus an error brought
+to rest by a second Ruckig within ``ERROR_SHARE`` of the limits
+(:meth:`JerkLimitedOutput._follow`), every step checked against the limits and the
+controller's finite differences (its own and the next cycle's, whatever that does), the
+error carried over plan hand-overs (:meth:`JerkLimitedOutput.rebase`); anything else is
+Ruckig's.
+
 Every command is checked before it leaves (the last line of defence): finite, inside
 the position limits, with velocity and acceleration inside theirs; anything corrected is
 reported (``corrected``).
@@ -32,6 +41,11 @@ import ruckig
 from .errors import InputError
 
 HEADROOM = 0.98  # share of each limit Ruckig may use
+# share of the headroom the error of a followed command may use to come to rest. With a
+# hand parked on the path (UR5, spatial mode) 0.08 of it left the command 0.44 rad behind
+# its plan, 0.75 left it 0.18 rad, 0.5 0.09 rad: every followed step is checked anyway
+ERROR_SHARE = 0.5
+FOLLOW_BAND = 0.94  # of each velocity and acceleration limit a followed step may reach
 # Tracking (position interface), each joint on its own time-optimal course: synchronised,
 # every joint waited for the slowest one's arrival and fell behind its own target (in
 # hybrid mode on the UR5 0.09 rad behind, on the SO-101 0.10 rad; on their own 4 and
@@ -72,8 +86,28 @@ class JerkLimitedOutput:
         self._inp.max_jerk = self.j_max.tolist()
         self._inp.max_position = self.upper.tolist()
         self._inp.min_position = self.lower.tolist()
+        # the error generator
+        room = ERROR_SHARE * headroom
+        self._err_otg = ruckig.Ruckig(self.nq, 1e-3)
+        self._err_inp = ruckig.InputParameter(self.nq)
+        self._err_out = ruckig.OutputParameter(self.nq)
+        self._err_room = np.concatenate([robot.velocity_limit * room, robot.acceleration_limit * room])
+        self._err_inp.max_velocity = (robot.velocity_limit * room).tolist()
+        self._err_inp.max_acceleration = (robot.acceleration_limit * room).tolist()
+        self._err_inp.max_jerk = (robot.jerk_limit * room).tolist()
+        self._err_inp.synchronization = ruckig.Synchronization.No
+        zero = [0.0] * self.nq
+        self._err_inp.target_position, self._err_inp.target_velocity = zero, zero
+        self._err_inp.target_acceleration = zero
+        self._last_target: np.ndarray | None = None  # the target state followed last cycle
+        self.following = 0  # cycles given by following the target (the rest: Ruckig toward it)
         self._target_lo = np.concatenate([self.lower, -self.v_max, -self.a_max])
         self._target_hi = np.concatenate([self.upper, self.v_max, self.a_max])
+        # a followed step keeps FOLLOW_BAND of the limits: room for the next step (this
+        # generator's or Ruckig's) to differ from it
+        band = FOLLOW_BAND / headroom
+        self._follow_lo = np.concatenate([self.lower, -self.v_max * band, -self.a_max * band])
+        self._follow_hi = np.concatenate([self.upper, self.v_max * band, self.a_max * band])
         rob = self.robot
         self._limit_lo = np.concatenate([rob.lower, -rob.velocity_limit, -rob.acceleration_limit])
         self._limit_hi = np.concatenate([rob.upper, rob.velocity_limit, rob.acceleration_limit])
@@ -81,11 +115,16 @@ class JerkLimitedOutput:
         # load the compiled per-cycle kernels now, not in the first control cycle
         _target_state(self.q, self.qd, self.qdd, 1.0, 0.0, self._target_lo, self._target_hi, np.empty(3 * self.nq))
         _bounded(self._state.copy(), self._limit_lo, self._limit_hi)
+        _within(self._state.copy(), self._state, self._history, self._target_lo, self._target_hi, self.j_max,
+                self.a_max, self.v_max, self.a_max, self.j_max, 1e-3, self.nq)
+        _small(self._state, self._err_room, self.nq)
 
     def reset(self, q, qd=None, qdd=None) -> None:
         """Start from the state ``(q, qd, qdd)`` (default at rest)."""
         n = self.nq
         zero = np.zeros(n)
+        self._last_target = None
+        self._state = None
         self._set(np.concatenate([np.array(q, dtype=float), zero if qd is None else np.array(qd, dtype=float),
                                   zero if qdd is None else np.array(qdd, dtype=float)]))
 
@@ -93,6 +132,12 @@ class JerkLimitedOutput:
         """The current state (3 nq,) = (q, qd, qdd); ``q``, ``qd``, ``qdd`` are views of it
         (a new array every cycle: a command handed out never changes)."""
         n = self.nq
+        previous = self._state
+        if previous is None:
+            self._history = np.tile(state[:n], (2, 1))  # (the last command, the one before)
+        else:
+            self._history[1] = self._history[0]
+            self._history[0] = previous[:n]
         self._state = state
         self.q, self.qd, self.qdd = state[:n], state[n:2 * n], state[2 * n:]
 
@@ -109,15 +154,76 @@ class JerkLimitedOutput:
         acceleration ``q' r`` and ``q'' r^2 + q' r'`` (formed in the same compiled call)."""
         target = np.empty(3 * self.nq)
         q, qd, qdd = kernel_vector(q), kernel_vector(qd), kernel_vector(qdd)
-        if _target_state(q, qd, qdd, float(rate), float(rate_dot), self._target_lo, self._target_hi, target) < 0:
+        clipped = _target_state(q, qd, qdd, float(rate), float(rate_dot), self._target_lo, self._target_hi, target)
+        if clipped < 0:
+            self._last_target = None
             cmd = self.brake(dt)
             return Output(cmd.q, cmd.qd, cmd.qdd, corrected=True)
+        # a target clipped into the limits is no longer a trajectory (its position moves
+        # faster than its velocity says): it is not followed exactly
+        followed = self._follow(dt, target) if clipped == 0 else None
+        self._last_target = target if clipped == 0 else None
+        if followed is not None:
+            self.following += 1
+            cmd = self._checked(followed)
+            self._set(followed)
+            return cmd
         n = self.nq
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Position
         values = target.tolist()
         inp.target_position, inp.target_velocity, inp.target_acceleration = values[:n], values[n:2 * n], values[2 * n:]
         return self._step(dt)
+
+    def rebase(self, q, qd, qdd, rate: float = 1.0, rate_dot: float = 0.0) -> None:
+        """The plan under the target changed: ``(q, qd, qdd)`` (as for :meth:`track`) is
+        the new plan's state where last cycle's target was (its phase, rate and rate
+        change), so that the command's offset from the target carries over the hand-over
+        and no step of the new plan reaches the command."""
+        target = np.empty(3 * self.nq)
+        ok = _target_state(kernel_vector(q), kernel_vector(qd), kernel_vector(qdd), float(rate), float(rate_dot),
+                           self._target_lo, self._target_hi, target) >= 0
+        self._last_target = target if ok else None
+
+    def _follow(self, dt: float, target: np.ndarray) -> np.ndarray | None:
+        """The command as the target plus an error brought to rest at zero (the new state,
+        3 nq), or None where that would leave a limit.
+
+        Ruckig aims at a state that stands still. Behind a target that moves, it plans to
+        arrive where the target is now with the target's velocity, and where that is too
+        close, it first backs off for a run-up: on a UR5 in hybrid mode the command
+        accelerated at its limit against the target's acceleration for 0.3 s and fell
+        0.58 rad behind the plan. So the command is ``target + e``: the error ``e`` (the
+        offset from last cycle's target, carried over hand-overs by :meth:`rebase`) is
+        brought to rest at zero by a second Ruckig within ``ERROR_SHARE`` of the limits,
+        while the error's velocity and acceleration are inside that room. The sum is kept
+        only if its velocity and acceleration keep ``FOLLOW_BAND`` of the limits, its
+        step keeps the jerk limits, and its finite differences and the next cycle's
+        (whichever step within the limits follows) keep what the controller checks
+        (:func:`_within`); else the plain Ruckig toward the target decides this cycle (a
+        target beyond the band, one that switched, as at a motion's end, an error too
+        large, or a first cycle)."""
+        if self._last_target is None:
+            return None
+        n = self.nq
+        offset = self._state - self._last_target
+        if not _small(offset, self._err_room, n):
+            return None  # far off: Ruckig's full limits bring the command back faster
+        err = offset.tolist()
+        inp, out = self._err_inp, self._err_out
+        inp.current_position, inp.current_velocity, inp.current_acceleration = err[:n], err[n:2 * n], err[2 * n:]
+        self._err_otg.delta_time = dt
+        try:
+            result = self._err_otg.update(inp, out)
+        except ruckig.RuckigError:
+            return None
+        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+            return None
+        state = target + np.array(out.new_position + out.new_velocity + out.new_acceleration)
+        if not _within(state, self._state, self._history, self._follow_lo, self._follow_hi, self.j_max, self.a_max,
+                       self.v_max, self.a_max, self.j_max, dt, n):
+            return None
+        return state
 
     def brake(self, dt: float) -> Output:
         """Move ``dt`` s of coming to rest as fast as the limits allow."""
@@ -219,6 +325,60 @@ def _target_state(q, dq, ddq, rate, rate_dot, lo, hi, out):  # pragma: no cover 
         out[n + i] = dq[i] * rate
         out[2 * n + i] = ddq[i] * rate * rate + dq[i] * rate_dot
     return _bounded(out, lo, hi)
+
+
+@numba.njit(cache=True, nogil=True)
+def _small(offset, room, n):  # pragma: no cover - compiled
+    """Whether the velocity and acceleration of ``offset`` (3 n,) are inside ``room`` (2 n,)."""
+    for i in range(2 * n):
+        if abs(offset[n + i]) > room[i] * (1.0 + 1e-9):  # (the error generator ends on its limits)
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _within(state, before, history, lo, hi, j_max, a_max, v_fd, a_fd, j_fd, dt, n):  # pragma: no cover - compiled
+    """Whether ``state`` (3 n,) is inside ``[lo, hi]`` and reached from ``before`` over
+    ``dt`` as a cubic within the jerk limits ``j_max`` (n,) would: the mean jerk that the
+    change of position, of velocity and of acceleration each imply,
+
+        6 (q1 - q0 - v0 dt - a0 dt^2 / 2) / dt^3,   2 (v1 - v0 - a0 dt) / dt^2,   (a1 - a0) / dt,
+
+    all within ``j_max``; and the positions' finite differences with the two commands
+    before it (``history`` (2, n): the last and the one before) within ``v_fd``, ``a_fd``
+    and ``j_fd``: what the arm's controller checks (a period of ``dt``). The same holds
+    for the next cycle's finite differences, whatever step within ``a_max`` and ``j_max``
+    follows (this one's or Ruckig's): from ``(q1, v1, a1)`` such a step moves to
+
+        q1 + v1 dt + x dt^2,   max(-a_max / 2, a1 / 2 - j_max dt / 6) <= x <= min(a_max / 2, a1 / 2 + j_max dt / 6),
+
+    and the next differences are linear in ``x``, so both ends of that range are checked.
+    A step that met only its own differences could leave the next one none to meet: at
+    100 Hz an error swinging inside its cycle made the following Ruckig step's
+    acceleration 1.05 times the limit."""
+    for i in range(state.shape[0]):
+        if not (lo[i] <= state[i] <= hi[i]):
+            return False
+    for i in range(n):
+        q0, v0, a0 = before[i], before[n + i], before[2 * n + i]
+        q1, v1, a1 = state[i], state[n + i], state[2 * n + i]
+        by_q = 6.0 * (q1 - q0 - v0 * dt - 0.5 * a0 * dt * dt) / (dt * dt * dt)
+        by_v = 2.0 * (v1 - v0 - a0 * dt) / (dt * dt)
+        by_a = (a1 - a0) / dt
+        if abs(by_q) > j_max[i] or abs(by_v) > j_max[i] or abs(by_a) > j_max[i]:
+            return False
+        q_1, q_2 = history[0, i], history[1, i]
+        if abs(q1 - q0) > v_fd[i] * dt or abs(q1 - 2.0 * q0 + q_1) > a_fd[i] * dt * dt \
+                or abs(q1 - 3.0 * q0 + 3.0 * q_1 - q_2) > j_fd[i] * dt * dt * dt:
+            return False
+        x_lo = max(-0.5 * a_max[i], 0.5 * a1 - j_max[i] * dt / 6.0)
+        x_hi = min(0.5 * a_max[i], 0.5 * a1 + j_max[i] * dt / 6.0)
+        for x in (x_lo, x_hi):
+            step = v1 * dt + x * dt * dt  # q_next - q1
+            if abs(step) > v_fd[i] * dt or abs(step - q1 + q0) > a_fd[i] * dt * dt \
+                    or abs(step - 2.0 * q1 + 3.0 * q0 - q_1) > j_fd[i] * dt * dt * dt:
+                return False
+    return True
 
 
 def limit_ratios(robot, q, dt: float) -> dict[str, float]:

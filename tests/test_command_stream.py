@@ -362,9 +362,9 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     adapter.close()
     # the command follows the plan that was checked for clearance: hybrid on the UR5 was
     # 0.35 rad behind it (joints synchronised, hand-overs that stepped the acceleration);
-    # spatial still falls up to 0.2 rad behind: the output aims at where its moving target
-    # is, not where it goes (the plan's jerk stays under 0.41 of the limit; see issue 13's note)
-    assert behind <= (0.3 if mode == "spatial" else 0.02), behind
+    # spatial up to 0.2 rad (the output aimed at where its moving target was, not at
+    # following it); following it, at most 0.09 rad (the UR5; xArm 7 2 mrad, SO-101 none)
+    assert behind <= (0.1 if mode == "spatial" else 0.02), behind
     during = words[:600]
     stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)
     changes = sum(a is not b for a, b in zip(during, during[1:]))
@@ -399,3 +399,39 @@ def test_a_sharp_detour_on_an_so101_keeps_the_command_inside_its_limits():
     assert limited == 0
     assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
     assert adapter.completed == 1
+
+
+@pytest.mark.parametrize("rate", [100.0, 1000.0])
+def test_a_command_behind_a_moving_target_closes_in_without_backing_off(panda, rate):
+    """A target swinging at 60 % of the velocity limits or 40 % of the acceleration
+    limits (whichever is less), the command starting 2 mrad behind it, and a plan
+    hand-over every 50 ms that moves the plan by 0.1 mrad (what continuity allows): the
+    command closes in and stays on the target, never further off than it started (Ruckig
+    alone, aiming at where the target is, backed off for a run-up: on a UR5 it fell
+    0.58 rad behind its plan), and every cycle keeps the limits as the arm's controller
+    checks them."""
+    dt, omega = 1.0 / rate, 2.0  # s, rad/s
+    amplitude = np.minimum(0.6 * panda.velocity_limit / omega, 0.4 * panda.acceleration_limit / omega**2)
+
+    def target(t, shift):
+        s, c = np.sin(omega * t), np.cos(omega * t)
+        return panda.home + amplitude * s + shift, amplitude * omega * c, -amplitude * omega**2 * s
+
+    out = JerkLimitedOutput(panda, panda.home)
+    q0, v0, a0 = target(0.0, 0.0)
+    out.reset(q0 - 2e-3, v0, a0)
+    shift, cmds, gaps, settled = 0.0, [], [], []
+    every = int(0.05 * rate)
+    for k in range(1, int(3.0 * rate) + 1):
+        t = k * dt
+        if k % every == 0:  # a hand-over: the plan moves a little
+            settled.append(gaps[-1])
+            shift += 1e-4
+            out.rebase(*target(t - dt, shift))
+        q, v, a = target(t, shift)
+        cmds.append(out.track(dt, q, v, a))
+        gaps.append(float(np.abs(cmds[-1].q - q).max()))
+    assert max(gaps) <= 2e-3 + 1e-9
+    assert max(gaps[int(1.0 * rate):]) <= 1e-4 + 1e-9  # after the first second: one hand-over's step at most
+    assert max(settled[int(1.0 / 0.05):]) < 1e-7  # and on the target before the next
+    assert_stream_ok(panda, cmds, dt)
