@@ -269,6 +269,39 @@ def test_the_taught_motion_from_here_has_the_least_objective(panda, promp, phase
 
 
 
+@pytest.mark.parametrize("phase", [0.0, 0.3, 0.6])
+def test_starts_continue_the_executed_acceleration(panda, promp, phase):
+    """Where the system is well posed, a matched start (a demonstration or the taught
+    motion moved to continue the executed plan) keeps the executed plan's acceleration
+    too, not only its position and velocity: a start that stepped it by 1-4.5 rad/s^2
+    ran 14 refused QPs on the crossing bench. Its continuity violation is nil."""
+    deformer = SpatialDeformer(panda, promp, clock="modelled")
+    far = aa.Prediction.static([3.0, 3.0, 3.0], 0.05, horizon=1.0)
+    prob = deformer.problem(phase, _perturbed(promp, 3), far, 1.0 / promp.duration)
+    assert prob._projector[0].shape[0] == 4 * promp.n_joints  # position, velocity, acceleration, goal
+    for w in [promp.mu_w, *promp.demo_weights]:
+        state = prob.continuity.evaluate(prob.matched(w))
+        rate = prob.phase_rate
+        assert np.abs(state.acceleration_error).max() * rate**2 < 1e-6  # rad/s^2
+        assert state.violation == 0.0
+
+
+def test_near_the_end_the_projection_leaves_the_acceleration_to_its_row(panda, promp):
+    """At phase 0.9 the acceleration, the velocity, the position and the goal ask more of
+    the few basis functions left than they can give together (the Gram matrix is
+    singular): the projection keeps position, velocity and goal, and moves no weight by
+    more than a few radians (3 on this plan; with the acceleration rows, 1244)."""
+    deformer = SpatialDeformer(panda, promp, clock="modelled")
+    far = aa.Prediction.static([3.0, 3.0, 3.0], 0.05, horizon=1.0)
+    prob = deformer.problem(0.9, _perturbed(promp, 3), far, 1.0 / promp.duration)
+    assert prob._projector[0].shape[0] == 3 * promp.n_joints  # position, velocity, goal
+    for w in [promp.mu_w, *promp.demo_weights]:
+        moved = prob.matched(w)
+        state = prob.continuity.evaluate(moved)
+        assert np.abs(state.position_error).max() < 1e-8 and np.abs(state.velocity_error).max() < 1e-6
+        assert np.abs(moved - w).max() < 5.0
+
+
 def test_the_limit_rows_aim_inside_after_the_executed_sample(panda, promp):
     """Every limit row after the first sample asks for ``aim`` of room (rad; rad/s for
     velocities, so ``aim / rate`` in phase units), the first (the executed plan's, which

@@ -73,12 +73,12 @@ class Continuity:
         rows = self._template
         return JointRows(rows.basis, rows.joints, self.nq, -self.tol - err, self.tol - err)
 
-    def equalities(self) -> tuple[np.ndarray, np.ndarray]:
+    def equalities(self, acceleration: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``E w = e``: the plans that continue the executed one's position and velocity
-        exactly. (Not its acceleration: with the goal's rows near the end of a motion the
-        system is nearly singular, seven basis functions a joint asked for five values.
-        The acceleration is a tolerance row only.)"""
-        n = 2 * self.nq
+        exactly, and with ``acceleration`` its acceleration too (near the end of a motion,
+        with the goal's rows, that system is nearly singular: seven basis functions a joint
+        asked for five values; see :meth:`~armadapt.adapt.problem.DeformationProblem.matched`)."""
+        n = (3 if acceleration else 2) * self.nq
         return self.A[:n], self.target[:n]
 
     def constraint(self, w) -> tuple[np.ndarray, np.ndarray]:

@@ -53,6 +53,7 @@ def objective_matrix(promp, covariance: str, full_reg: float = 0.05) -> np.ndarr
 
 
 LINEAR_PIECES = ("limits", "continuity", "goal")
+WELL_POSED = 1e-9  # smallest / largest eigenvalue of the projector's Gram matrix it is built with
 
 
 def inverse_objective_matrix(d_matrix: np.ndarray) -> np.ndarray:
@@ -149,16 +150,31 @@ class DeformationProblem:
         return np.tile(peak, self.nq)
 
     def _equality_projector(self):
-        """``(E, e, K)`` with ``K = D^-1 E^T (E D^-1 E^T)^-1`` (n, m): ``P(w) = w + K (e - E w)``."""
-        rows = [self.continuity.equalities()]
-        if self.goal is not None:
-            rows.append(self.goal.equalities())
-        e = np.vstack([r[0] for r in rows])
-        targets = np.concatenate([r[1] for r in rows])
-        spread = self.d_inverse() @ e.T  # (n, m)
-        gram = e @ spread
-        gram += 1e-12 * max(float(np.trace(gram)) / len(gram), 1e-300) * np.eye(len(gram))
-        return e, targets, np.linalg.solve(gram, spread.T).T  # gram is symmetric
+        """``(E, e, K)`` with ``K = D^-1 E^T (E D^-1 E^T)^-1`` (n, m): ``P(w) = w + K (e - E w)``.
+
+        ``E w = e`` continues the executed plan's position, velocity and acceleration (and
+        ends at the goal) where that system is well posed: its Gram matrix's eigenvalues
+        within ``WELL_POSED`` of each other. Near the end of a motion, where few basis
+        functions are left to meet the continuity and the goal together, it is not (the
+        crossing bench's projections moved weights by up to 745 rad there), and the
+        acceleration is left to the tolerance row. A start or a return that steps the
+        acceleration is one no SQP step can mend within its trust region: on the
+        crossing bench such starts broke the acceleration by 1-4.5 rad/s^2 and ran 14
+        refused QPs each, the slowest replans' time."""
+        goal = [self.goal.equalities()] if self.goal is not None else []
+        for acceleration in (True, False):
+            rows = [self.continuity.equalities(acceleration)] + goal
+            e = np.vstack([r[0] for r in rows])
+            targets = np.concatenate([r[1] for r in rows])
+            spread = self.d_inverse() @ e.T  # (n, m)
+            gram = e @ spread
+            if acceleration:
+                eig = np.linalg.eigvalsh(gram)
+                if not eig[0] > WELL_POSED * eig[-1]:
+                    continue
+            gram += 1e-12 * max(float(np.trace(gram)) / len(gram), 1e-300) * np.eye(len(gram))
+            return e, targets, np.linalg.solve(gram, spread.T).T  # gram is symmetric
+        raise AssertionError("unreachable: the projector without acceleration is always built")
 
     def d_inverse(self) -> np.ndarray:
         """``D^-1`` (given by the caller, who keeps it across replans, or computed here)."""
@@ -168,8 +184,9 @@ class DeformationProblem:
 
     # --------------------------------------------------------- closed forms
     def matched(self, w) -> np.ndarray:
-        """``w`` moved the least (D-metric) to continue the executed plan exactly (and end
-        exactly at the goal when one is kept); ``w`` (n,) or (C, n)."""
+        """``w`` moved the least (D-metric) to continue the executed plan exactly (its
+        position, velocity and, where well posed, acceleration: :meth:`_equality_projector`)
+        and end exactly at the goal when one is kept; ``w`` (n,) or (C, n)."""
         e, target, gain = self._projector
         w = np.asarray(w, dtype=float)
         gap = target[:, None] - e @ np.atleast_2d(w).T  # (m, C)
