@@ -97,6 +97,22 @@ HEADROOM = 0.9  # share of the joint limits the phase may use (the joint filter 
 # behind the plan in spatial mode; with 0.3, at most 0.09 rad. Braking keeps ``HEADROOM``
 # (and the stop decisions its braking distance)
 PHASE_JERK = 0.3
+# s, samples: the phase rate is capped by what the plan allows over this much of the time
+# ahead (its velocity ``|q'| r <= v`` and its curvature ``|q''| r^2 <= a``), so the phase
+# slows before a stretch of the plan too tight for the current rate instead of in it. A
+# plan made while the arm was slowed allows more curvature than the nominal rate does:
+# resuming into one, the target asked a UR10 and a Panda for 0.98-0.99 of an
+# acceleration limit (beyond the output's FOLLOW_BAND), and the command fell 0.37-0.63 rad
+# behind the plan; with the cap, 0.009 and 0.000 rad
+LOOKAHEAD, LOOKAHEAD_SAMPLES = 0.3, 6
+# of the phase's acceleration share the plan's curvature may take at the capped rate: the
+# rest is for the phase's own ``q' r'``. Over seven arms and two modes with a hand parked
+# on the path, the largest lag behind the plan (each time the UR5 in spatial mode, whose
+# low jerk limit the target's own jerk uses up) was 0.104 rad with all of it, 0.048 rad
+# with 0.95 and 0.025 rad with 0.9; but at 0.9 one of the eight simulated hybrid studies
+# spent 2.2 s in the margin instead of 0.3 s (runs are chaotic: the cap changes when the
+# arm is where), over all eight 4.3 s against 2.1 s at 0.95 and 2.4 s without the cap
+CURVATURE_SHARE = 0.95
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
 
@@ -782,12 +798,24 @@ def _plan_state(weights, n_joints, centers, h, z, rate, v_lim, a_lim, j_lim,
                 displacement):  # pragma: no cover - compiled
     """``(state, (v_cap, a_z, j_z, path_speed))`` of the weights (D*N,) at phase ``z``:
     ``state[k] = W phi^(k)(z)`` and the caps of :func:`_phase_caps` for ``|q'|``, ``|q''|``;
-    ``path_speed = max(displacement @ |q'|)``."""
+    ``path_speed = max(displacement @ |q'|)``. ``v_cap`` is also the least over the
+    phases the current rate reaches within ``LOOKAHEAD`` of ``|q'| r <= v`` and
+    ``|q''| r^2 <= CURVATURE_SHARE a``."""
     wm = weights.reshape(n_joints, centers.shape[0])
     state = np.empty((3, n_joints))
     joint_state_at(wm, centers, h, z, state)
     dq, ddq = np.abs(state[1]), np.abs(state[2])
     v_cap, a_z, j_z = _phase_caps(dq, ddq, rate, v_lim, a_lim, j_lim)
+    ahead = np.empty((3, n_joints))
+    for k in range(LOOKAHEAD_SAMPLES + 1):
+        z_k = min(z + rate * LOOKAHEAD * k / LOOKAHEAD_SAMPLES, 1.0)
+        if k:
+            joint_state_at(wm, centers, h, z_k, ahead)
+        else:
+            ahead[:] = state
+        for i in range(n_joints):
+            v_cap = min(v_cap, v_lim[i] / max(abs(ahead[1, i]), 1e-12),
+                        np.sqrt(CURVATURE_SHARE * a_lim[i] / max(abs(ahead[2, i]), 1e-12)))
     path_speed = 0.0  # in loops, not ``displacement @ dq``: no BLAS call in the control cycle
     for p in range(displacement.shape[0]):
         acc = 0.0

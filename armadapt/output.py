@@ -18,8 +18,8 @@ so the finite differences of the commands stay within the limits too.
 
 Ruckig alone aims at a state that stands still, and behind a moving target it may back
 off for a run-up (a UR5's command fell 0.58 rad behind its plan that way). So while the
-command is near its target, the command *follows* it: the target plus an error brought
-to rest by a second Ruckig within ``ERROR_SHARE`` of the limits
+command can, it *follows* the target: the target plus an error brought to rest by a
+second Ruckig within what the target leaves of the limits
 (:meth:`JerkLimitedOutput._follow`), every step checked against the limits and the
 controller's finite differences (its own and the next cycle's, whatever that does), the
 error carried over plan hand-overs (:meth:`JerkLimitedOutput.rebase`); anything else is
@@ -41,11 +41,17 @@ import ruckig
 from .errors import InputError
 
 HEADROOM = 0.98  # share of each limit Ruckig may use
-# share of the headroom the error of a followed command may use to come to rest. With a
-# hand parked on the path (UR5, spatial mode) 0.08 of it left the command 0.44 rad behind
-# its plan, 0.75 left it 0.18 rad, 0.5 0.09 rad: every followed step is checked anyway
+# share of the jerk headroom the error of a followed command may use to come to rest (its
+# velocity and acceleration get what the target leaves of FOLLOW_BAND, each cycle). With
+# a symmetric room for all three, a hand parked on a UR5's path left the command 0.44 rad
+# behind its plan at 0.08 of the headroom, 0.18 rad at 0.75 and 0.09 rad at 0.5; an
+# error that had left that room was given to the plain Ruckig and on a Panda fell
+# 0.44 rad behind (0.002 rad with the room the target leaves)
 ERROR_SHARE = 0.5
-FOLLOW_BAND = 0.94  # of each velocity and acceleration limit a followed step may reach
+# share of the jerk limit the jerk differences two cycles after a followed step keep
+# (JerkLimitedOutput._step; at the limit itself the bound is reached to 3e-13)
+AFTER_FOLLOW_JERK = 0.99
+FOLLOW_BAND = 0.94  # of each velocity and acceleration limit a followed error brings the command back to
 # Tracking (position interface), each joint on its own time-optimal course: synchronised,
 # every joint waited for the slowest one's arrival and fell behind its own target (in
 # hybrid mode on the UR5 0.09 rad behind, on the SO-101 0.10 rad; on their own 4 and
@@ -86,15 +92,13 @@ class JerkLimitedOutput:
         self._inp.max_jerk = self.j_max.tolist()
         self._inp.max_position = self.upper.tolist()
         self._inp.min_position = self.lower.tolist()
-        # the error generator
-        room = ERROR_SHARE * headroom
+        # the error generator: its velocity and acceleration bounds are what the target
+        # leaves of the band each cycle (_error_bounds), its jerk a share of the limit
         self._err_otg = ruckig.Ruckig(self.nq, 1e-3)
         self._err_inp = ruckig.InputParameter(self.nq)
         self._err_out = ruckig.OutputParameter(self.nq)
-        self._err_room = np.concatenate([robot.velocity_limit * room, robot.acceleration_limit * room])
-        self._err_inp.max_velocity = (robot.velocity_limit * room).tolist()
-        self._err_inp.max_acceleration = (robot.acceleration_limit * room).tolist()
-        self._err_inp.max_jerk = (robot.jerk_limit * room).tolist()
+        self._err_inp.max_jerk = (robot.jerk_limit * ERROR_SHARE * headroom).tolist()
+        self._err_bounds = np.empty((4, self.nq))
         self._err_inp.synchronization = ruckig.Synchronization.No
         zero = [0.0] * self.nq
         self._err_inp.target_position, self._err_inp.target_velocity = zero, zero
@@ -103,11 +107,11 @@ class JerkLimitedOutput:
         self.following = 0  # cycles given by following the target (the rest: Ruckig toward it)
         self._target_lo = np.concatenate([self.lower, -self.v_max, -self.a_max])
         self._target_hi = np.concatenate([self.upper, self.v_max, self.a_max])
-        # a followed step keeps FOLLOW_BAND of the limits: room for the next step (this
-        # generator's or Ruckig's) to differ from it
+        # the error comes to rest where the target keeps FOLLOW_BAND of the limits
         band = FOLLOW_BAND / headroom
-        self._follow_lo = np.concatenate([self.lower, -self.v_max * band, -self.a_max * band])
-        self._follow_hi = np.concatenate([self.upper, self.v_max * band, self.a_max * band])
+        self._band = np.concatenate([self.v_max * band, self.a_max * band])
+        # after a followed step, what it leaves the next two steps' jerk (see _step)
+        self._after_follow: tuple[np.ndarray, int] | None = None
         rob = self.robot
         self._limit_lo = np.concatenate([rob.lower, -rob.velocity_limit, -rob.acceleration_limit])
         self._limit_hi = np.concatenate([rob.upper, rob.velocity_limit, rob.acceleration_limit])
@@ -117,13 +121,14 @@ class JerkLimitedOutput:
         _bounded(self._state.copy(), self._limit_lo, self._limit_hi)
         _within(self._state.copy(), self._state, self._history, self._target_lo, self._target_hi, self.j_max,
                 self.a_max, self.v_max, self.a_max, self.j_max, 1e-3, self.nq)
-        _small(self._state, self._err_room, self.nq)
+        _error_bounds(self._state, self._state, self._band, self._err_bounds, self.nq)
 
     def reset(self, q, qd=None, qdd=None) -> None:
         """Start from the state ``(q, qd, qdd)`` (default at rest)."""
         n = self.nq
         zero = np.zeros(n)
         self._last_target = None
+        self._after_follow = None
         self._state = None
         self._set(np.concatenate([np.array(q, dtype=float), zero if qd is None else np.array(qd, dtype=float),
                                   zero if qdd is None else np.array(qdd, dtype=float)]))
@@ -165,6 +170,9 @@ class JerkLimitedOutput:
         self._last_target = target if clipped == 0 else None
         if followed is not None:
             self.following += 1
+            n, before = self.nq, self._state
+            residual = followed[:n] - before[:n] - followed[n:2 * n] * dt + 0.5 * followed[2 * n:] * dt * dt
+            self._after_follow = (np.abs(residual) / dt**3, 0)
             cmd = self._checked(followed)
             self._set(followed)
             return cmd
@@ -195,22 +203,26 @@ class JerkLimitedOutput:
         accelerated at its limit against the target's acceleration for 0.3 s and fell
         0.58 rad behind the plan. So the command is ``target + e``: the error ``e`` (the
         offset from last cycle's target, carried over hand-overs by :meth:`rebase`) is
-        brought to rest at zero by a second Ruckig within ``ERROR_SHARE`` of the limits,
-        while the error's velocity and acceleration are inside that room. The sum is kept
-        only if its velocity and acceleration keep ``FOLLOW_BAND`` of the limits, its
-        step keeps the jerk limits, and its finite differences and the next cycle's
-        (whichever step within the limits follows) keep what the controller checks
-        (:func:`_within`); else the plain Ruckig toward the target decides this cycle (a
-        target beyond the band, one that switched, as at a motion's end, an error too
-        large, or a first cycle)."""
+        brought to rest at zero by a second Ruckig whose velocity and acceleration keep
+        the sum inside ``FOLLOW_BAND`` of the limits (or no further out than it is;
+        :func:`_error_bounds`; the error's jerk keeps ``ERROR_SHARE`` of the limit), while
+        the target keeps inside the band. The sum is kept only if it is inside the
+        limits, its step keeps the jerk limits, and its finite differences and the next
+        cycle's (whichever step within the limits follows) keep what the controller
+        checks (:func:`_within`); else the plain Ruckig toward the target decides this
+        cycle (a target beyond the band, one that switched, as at a motion's end, or a
+        first cycle)."""
         if self._last_target is None:
             return None
         n = self.nq
         offset = self._state - self._last_target
-        if not _small(offset, self._err_room, n):
-            return None  # far off: Ruckig's full limits bring the command back faster
+        bounds = self._err_bounds
+        if not _error_bounds(offset, target, self._band, bounds, n):
+            return None  # the target beyond the band
         err = offset.tolist()
         inp, out = self._err_inp, self._err_out
+        inp.min_velocity, inp.max_velocity = bounds[0].tolist(), bounds[1].tolist()
+        inp.min_acceleration, inp.max_acceleration = bounds[2].tolist(), bounds[3].tolist()
         inp.current_position, inp.current_velocity, inp.current_acceleration = err[:n], err[n:2 * n], err[2 * n:]
         self._err_otg.delta_time = dt
         try:
@@ -220,7 +232,7 @@ class JerkLimitedOutput:
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             return None
         state = target + np.array(out.new_position + out.new_velocity + out.new_acceleration)
-        if not _within(state, self._state, self._history, self._follow_lo, self._follow_hi, self.j_max, self.a_max,
+        if not _within(state, self._state, self._history, self._target_lo, self._target_hi, self.j_max, self.a_max,
                        self.v_max, self.a_max, self.j_max, dt, n):
             return None
         return state
@@ -238,12 +250,34 @@ class JerkLimitedOutput:
         return Output(self.q.copy(), self.qd.copy(), self.qdd.copy())
 
     def _step(self, dt: float) -> Output:
+        """One Ruckig step from the current state (tracking or braking).
+
+        The controller's jerk difference two cycles after a followed step,
+        ``q_3 - 3 q_2 + 3 q_1 - q_0`` (``q_1`` the followed command), is
+
+            c + int_0^{2 dt} w(t) j(t) dt,   c = q_1 - q_0 - v_1 dt + a_1 dt^2 / 2,
+            w(t) >= 0,  int_0^dt w = 2/3 dt^3,  int_dt^{2 dt} w = 1/6 dt^3,
+
+        for the jerk ``j`` of the next two steps: a followed step need not be one cubic,
+        so ``c`` may be up to its whole share. Those two steps therefore keep their jerk
+        within ``6/5 (J - |c| / dt^3)`` (``J``: ``AFTER_FOLLOW_JERK`` of the limit), which
+        holds that difference within ``J`` whatever they do (without it a UR5's 100 Hz stream came
+        to 1.003 times its jerk limit where two Ruckig steps followed followed ones;
+        refusing to follow such steps left the command 0.26 rad behind its plan)."""
         n = self.nq
         inp = self._inp
         values = self._state.tolist()
         inp.current_position, inp.current_velocity = values[:n], values[n:2 * n]
         inp.current_acceleration = values[2 * n:]
+        capped = self._after_follow is not None
+        if capped:
+            residual, steps = self._after_follow
+            cap = np.clip(1.2 * (AFTER_FOLLOW_JERK * self.robot.jerk_limit - residual), 0.05 * self.j_max, self.j_max)
+            inp.max_jerk = cap.tolist()
+            self._after_follow = (residual, steps + 1) if steps < 1 else None
         state = self._solve(dt)
+        if capped:
+            inp.max_jerk = self.j_max.tolist()
         if state is None:  # Ruckig failed even without synchronisation: brake each joint on its own
             state = np.concatenate(self._fallback_brake(dt))
         cmd = self._checked(state)
@@ -328,11 +362,19 @@ def _target_state(q, dq, ddq, rate, rate_dot, lo, hi, out):  # pragma: no cover 
 
 
 @numba.njit(cache=True, nogil=True)
-def _small(offset, room, n):  # pragma: no cover - compiled
-    """Whether the velocity and acceleration of ``offset`` (3 n,) are inside ``room`` (2 n,)."""
-    for i in range(2 * n):
-        if abs(offset[n + i]) > room[i] * (1.0 + 1e-9):  # (the error generator ends on its limits)
-            return False
+def _error_bounds(offset, target, band, out, n):  # pragma: no cover - compiled
+    """The error's velocity and acceleration bounds that keep ``target + error`` inside
+    ``band`` (2 n,: velocity, acceleration), ``-band - target <= error <= band - target``,
+    widened to hold the error ``offset`` (3 n,) as it is (a command that came to its
+    target by the plain Ruckig may be outside them: it comes back in), into ``out``
+    (4, n: velocity low and high, acceleration low and high). False where the target
+    itself is not inside the band (no error at rest keeps the sum inside it)."""
+    for i in range(n):
+        for k in range(2):
+            b, t, e = band[k * n + i], target[(k + 1) * n + i], offset[(k + 1) * n + i]
+            if abs(t) >= b:
+                return False
+            out[2 * k, i], out[2 * k + 1, i] = min(-b - t, e), max(b - t, e)
     return True
 
 
@@ -353,6 +395,8 @@ def _within(state, before, history, lo, hi, j_max, a_max, v_fd, a_fd, j_fd, dt, 
         q1 + v1 dt + x dt^2,   max(-a_max / 2, a1 / 2 - j_max dt / 6) <= x <= min(a_max / 2, a1 / 2 + j_max dt / 6),
 
     and the next differences are linear in ``x``, so both ends of that range are checked.
+    (The jerk differences two cycles on are the next two steps' to keep:
+    :meth:`JerkLimitedOutput._step`.)
     A step that met only its own differences could leave the next one none to meet: at
     100 Hz an error swinging inside its cycle made the following Ruckig step's
     acceleration 1.05 times the limit."""

@@ -323,7 +323,9 @@ def test_a_script_without_its_main_guard_is_told_so_and_does_not_hang(tmp_path):
 
 ERD = "package://example-robot-data/robots/"
 OTHER_ARMS = {"ur5": lambda: aa.Robot.load("ur5"), "xarm7": lambda: aa.Robot.load("xarm7"),
-              "kinova": lambda: aa.Robot.from_urdf(ERD + "kinova_description/robots/kinova.urdf")}
+              "kinova": lambda: aa.Robot.from_urdf(ERD + "kinova_description/robots/kinova.urdf"),
+              "ur10": lambda: aa.Robot.from_urdf(ERD + "ur_description/urdf/ur10_robot.urdf"),
+              "panda": lambda: aa.Robot.load("panda")}  # (with a motion it was not shipped with)
 
 
 @pytest.mark.parametrize("arm", sorted(OTHER_ARMS))
@@ -363,7 +365,10 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     # the command follows the plan that was checked for clearance: hybrid on the UR5 was
     # 0.35 rad behind it (joints synchronised, hand-overs that stepped the acceleration);
     # spatial up to 0.2 rad (the output aimed at where its moving target was, not at
-    # following it); following it, at most 0.09 rad (the UR5; xArm 7 2 mrad, SO-101 none)
+    # following it); following it, 0.37-0.63 rad on the UR10 and 0.44 rad on the Panda,
+    # where the phase sped up into a plan too curved for the nominal rate (now capped
+    # ahead) or the error had left a fixed room (now what the target leaves): at most
+    # 0.1 rad (the UR5, whose low jerk limit the target's own jerk uses up)
     assert behind <= (0.1 if mode == "spatial" else 0.02), behind
     during = words[:600]
     stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)
@@ -435,3 +440,28 @@ def test_a_command_behind_a_moving_target_closes_in_without_backing_off(panda, r
     assert max(gaps[int(1.0 * rate):]) <= 1e-4 + 1e-9  # after the first second: one hand-over's step at most
     assert max(settled[int(1.0 / 0.05):]) < 1e-7  # and on the target before the next
     assert_stream_ok(panda, cmds, dt)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 7), st.integers(0, 2**32 - 1))
+def test_the_error_bounds_keep_the_followed_sum_inside_the_band(n, seed):
+    """The error of a followed command may move only where target + error stays inside
+    the band (velocity and acceleration), ``-band - target <= error <= band - target``,
+    or no further out than it is; a target outside the band is not followed."""
+    from armadapt.output import _error_bounds
+
+    rng = np.random.default_rng(seed)
+    band = rng.uniform(0.1, 10.0, 2 * n)
+    target = np.concatenate([rng.normal(size=n), band * rng.uniform(-1.2, 1.2, 2 * n)])
+    offset = np.concatenate([rng.normal(size=n), band * rng.uniform(-2.0, 2.0, 2 * n)])
+    out = np.full((4, n), np.nan)
+    ok = _error_bounds(offset, target, band, out, n)
+    t, e, b = target[n:].reshape(2, n), offset[n:].reshape(2, n), band.reshape(2, n)
+    assert ok == bool(np.all(np.abs(t) < b))
+    if ok:
+        lo, hi = out[[0, 2]], out[[1, 3]]
+        assert np.all(lo < 0.0) and np.all(hi > 0.0)  # at rest (the error's aim) is inside
+        assert np.all(lo <= e) and np.all(e <= hi)
+        assert np.all(t + lo >= np.minimum(-b, t + e) - 1e-12) and np.all(t + hi <= np.maximum(b, t + e) + 1e-12)
+        inside = np.abs(t + e) <= b
+        assert np.allclose(np.where(inside, t + lo, -b), -b) and np.allclose(np.where(inside, t + hi, b), b)
