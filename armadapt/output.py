@@ -122,6 +122,7 @@ class JerkLimitedOutput:
         _within(self._state.copy(), self._state, self._history, self._target_lo, self._target_hi, self.j_max,
                 self.a_max, self.v_max, self.a_max, self.j_max, 1e-3, self.nq)
         _error_bounds(self._state, self._state, self._band, self._err_bounds, self.nq)
+        _cubic_residual(self._state, self._state, 1e-3, self.nq)
 
     def reset(self, q, qd=None, qdd=None) -> None:
         """Start from the state ``(q, qd, qdd)`` (default at rest)."""
@@ -170,9 +171,7 @@ class JerkLimitedOutput:
         self._last_target = target if clipped == 0 else None
         if followed is not None:
             self.following += 1
-            n, before = self.nq, self._state
-            residual = followed[:n] - before[:n] - followed[n:2 * n] * dt + 0.5 * followed[2 * n:] * dt * dt
-            self._after_follow = (np.abs(residual) / dt**3, 0)
+            self._after_follow = (_cubic_residual(followed, self._state, dt, self.nq), 0)
             cmd = self._checked(followed)
             self._set(followed)
             return cmd
@@ -221,8 +220,8 @@ class JerkLimitedOutput:
             return None  # the target beyond the band
         err = offset.tolist()
         inp, out = self._err_inp, self._err_out
-        inp.min_velocity, inp.max_velocity = bounds[0].tolist(), bounds[1].tolist()
-        inp.min_acceleration, inp.max_acceleration = bounds[2].tolist(), bounds[3].tolist()
+        v_lo, v_hi, a_lo, a_hi = bounds.tolist()
+        inp.min_velocity, inp.max_velocity, inp.min_acceleration, inp.max_acceleration = v_lo, v_hi, a_lo, a_hi
         inp.current_position, inp.current_velocity, inp.current_acceleration = err[:n], err[n:2 * n], err[2 * n:]
         self._err_otg.delta_time = dt
         try:
@@ -261,9 +260,10 @@ class JerkLimitedOutput:
         for the jerk ``j`` of the next two steps: a followed step need not be one cubic,
         so ``c`` may be up to its whole share. Those two steps therefore keep their jerk
         within ``6/5 (J - |c| / dt^3)`` (``J``: ``AFTER_FOLLOW_JERK`` of the limit), which
-        holds that difference within ``J`` whatever they do (without it a UR5's 100 Hz stream came
-        to 1.003 times its jerk limit where two Ruckig steps followed followed ones;
-        refusing to follow such steps left the command 0.26 rad behind its plan)."""
+        holds that difference within ``J`` whatever they do (without it a UR5's 100 Hz
+        stream came to 1.003 times its jerk limit where two Ruckig steps followed
+        followed ones; refusing to follow such steps left the command 0.26 rad behind
+        its plan)."""
         n = self.nq
         inp = self._inp
         values = self._state.tolist()
@@ -359,6 +359,17 @@ def _target_state(q, dq, ddq, rate, rate_dot, lo, hi, out):  # pragma: no cover 
         out[n + i] = dq[i] * rate
         out[2 * n + i] = ddq[i] * rate * rate + dq[i] * rate_dot
     return _bounded(out, lo, hi)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cubic_residual(state, before, dt, n):  # pragma: no cover - compiled
+    """``|q1 - q0 - v1 dt + a1 dt^2 / 2| / dt^3`` (n,) of the step from ``before`` to
+    ``state`` (3 n,): how far its positions are from one cubic through its end state, in
+    units of jerk (see :meth:`JerkLimitedOutput._step`)."""
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = abs(state[i] - before[i] - state[n + i] * dt + 0.5 * state[2 * n + i] * dt * dt) / (dt * dt * dt)
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
