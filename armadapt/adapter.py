@@ -111,7 +111,8 @@ LOOKAHEAD, LOOKAHEAD_SAMPLES = 0.3, 6
 # low jerk limit the target's own jerk uses up) was 0.104 rad with all of it, 0.048 rad
 # with 0.95 and 0.025 rad with 0.9; but at 0.9 one of the eight simulated hybrid studies
 # spent 2.2 s in the margin instead of 0.3 s (runs are chaotic: the cap changes when the
-# arm is where), over all eight 4.3 s against 2.1 s at 0.95 and 2.4 s without the cap
+# arm is where), over all eight 4.3 s against 2.1 s at 0.95 (2.4 s before the cap and
+# the output's bounds that the target leaves)
 CURVATURE_SHARE = 0.95
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
@@ -806,13 +807,10 @@ def _plan_state(weights, n_joints, centers, h, z, rate, v_lim, a_lim, j_lim,
     joint_state_at(wm, centers, h, z, state)
     dq, ddq = np.abs(state[1]), np.abs(state[2])
     v_cap, a_z, j_z = _phase_caps(dq, ddq, rate, v_lim, a_lim, j_lim)
-    ahead = np.empty((3, n_joints))
+    ahead = state.copy()  # the plan here, then at each phase ahead
     for k in range(LOOKAHEAD_SAMPLES + 1):
-        z_k = min(z + rate * LOOKAHEAD * k / LOOKAHEAD_SAMPLES, 1.0)
         if k:
-            joint_state_at(wm, centers, h, z_k, ahead)
-        else:
-            ahead[:] = state
+            joint_state_at(wm, centers, h, min(z + rate * LOOKAHEAD * k / LOOKAHEAD_SAMPLES, 1.0), ahead)
         for i in range(n_joints):
             v_cap = min(v_cap, v_lim[i] / max(abs(ahead[1, i]), 1e-12),
                         np.sqrt(CURVATURE_SHARE * a_lim[i] / max(abs(ahead[2, i]), 1e-12)))

@@ -119,8 +119,8 @@ class JerkLimitedOutput:
         # load the compiled per-cycle kernels now, not in the first control cycle
         _target_state(self.q, self.qd, self.qdd, 1.0, 0.0, self._target_lo, self._target_hi, np.empty(3 * self.nq))
         _bounded(self._state.copy(), self._limit_lo, self._limit_hi)
-        _within(self._state.copy(), self._state, self._history, self._target_lo, self._target_hi, self.j_max,
-                self.a_max, self.v_max, self.a_max, self.j_max, 1e-3, self.nq)
+        _within(self._state.copy(), self._state, self._history, self._target_lo, self._target_hi, self.v_max,
+                self.a_max, self.j_max, 1e-3, self.nq)
         _error_bounds(self._state, self._state, self._band, self._err_bounds, self.nq)
         _cubic_residual(self._state, self._state, 1e-3, self.nq)
 
@@ -231,8 +231,8 @@ class JerkLimitedOutput:
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             return None
         state = target + np.array(out.new_position + out.new_velocity + out.new_acceleration)
-        if not _within(state, self._state, self._history, self._target_lo, self._target_hi, self.j_max, self.a_max,
-                       self.v_max, self.a_max, self.j_max, dt, n):
+        if not _within(state, self._state, self._history, self._target_lo, self._target_hi, self.v_max, self.a_max,
+                       self.j_max, dt, n):
             return None
         return state
 
@@ -390,7 +390,7 @@ def _error_bounds(offset, target, band, out, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _within(state, before, history, lo, hi, j_max, a_max, v_fd, a_fd, j_fd, dt, n):  # pragma: no cover - compiled
+def _within(state, before, history, lo, hi, v_max, a_max, j_max, dt, n):  # pragma: no cover - compiled
     """Whether ``state`` (3 n,) is inside ``[lo, hi]`` and reached from ``before`` over
     ``dt`` as a cubic within the jerk limits ``j_max`` (n,) would: the mean jerk that the
     change of position, of velocity and of acceleration each imply,
@@ -398,8 +398,8 @@ def _within(state, before, history, lo, hi, j_max, a_max, v_fd, a_fd, j_fd, dt, 
         6 (q1 - q0 - v0 dt - a0 dt^2 / 2) / dt^3,   2 (v1 - v0 - a0 dt) / dt^2,   (a1 - a0) / dt,
 
     all within ``j_max``; and the positions' finite differences with the two commands
-    before it (``history`` (2, n): the last and the one before) within ``v_fd``, ``a_fd``
-    and ``j_fd``: what the arm's controller checks (a period of ``dt``). The same holds
+    before it (``history`` (2, n): the last and the one before) within ``v_max``,
+    ``a_max`` and ``j_max``: what the arm's controller checks (a period of ``dt``). The same holds
     for the next cycle's finite differences, whatever step within ``a_max`` and ``j_max``
     follows (this one's or Ruckig's): from ``(q1, v1, a1)`` such a step moves to
 
@@ -423,15 +423,15 @@ def _within(state, before, history, lo, hi, j_max, a_max, v_fd, a_fd, j_fd, dt, 
         if abs(by_q) > j_max[i] or abs(by_v) > j_max[i] or abs(by_a) > j_max[i]:
             return False
         q_1, q_2 = history[0, i], history[1, i]
-        if abs(q1 - q0) > v_fd[i] * dt or abs(q1 - 2.0 * q0 + q_1) > a_fd[i] * dt * dt \
-                or abs(q1 - 3.0 * q0 + 3.0 * q_1 - q_2) > j_fd[i] * dt * dt * dt:
+        if abs(q1 - q0) > v_max[i] * dt or abs(q1 - 2.0 * q0 + q_1) > a_max[i] * dt * dt \
+                or abs(q1 - 3.0 * q0 + 3.0 * q_1 - q_2) > j_max[i] * dt * dt * dt:
             return False
         x_lo = max(-0.5 * a_max[i], 0.5 * a1 - j_max[i] * dt / 6.0)
         x_hi = min(0.5 * a_max[i], 0.5 * a1 + j_max[i] * dt / 6.0)
         for x in (x_lo, x_hi):
             step = v1 * dt + x * dt * dt  # q_next - q1
-            if abs(step) > v_fd[i] * dt or abs(step - q1 + q0) > a_fd[i] * dt * dt \
-                    or abs(step - 2.0 * q1 + 3.0 * q0 - q_1) > j_fd[i] * dt * dt * dt:
+            if abs(step) > v_max[i] * dt or abs(step - q1 + q0) > a_max[i] * dt * dt \
+                    or abs(step - 2.0 * q1 + 3.0 * q0 - q_1) > j_max[i] * dt * dt * dt:
                 return False
     return True
 

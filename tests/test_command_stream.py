@@ -367,8 +367,8 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     # spatial up to 0.2 rad (the output aimed at where its moving target was, not at
     # following it); following it, 0.37-0.63 rad on the UR10 and 0.44 rad on the Panda,
     # where the phase sped up into a plan too curved for the nominal rate (now capped
-    # ahead) or the error had left a fixed room (now what the target leaves): at most
-    # 0.1 rad (the UR5, whose low jerk limit the target's own jerk uses up)
+    # ahead) or the error had left a fixed room (now what the target leaves): measured at
+    # most 0.048 rad (the UR5, whose low jerk limit the target's own jerk uses up)
     assert behind <= (0.1 if mode == "spatial" else 0.02), behind
     during = words[:600]
     stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)
