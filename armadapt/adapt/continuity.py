@@ -28,10 +28,21 @@ ACCELERATION_TOL = 0.5  # rad/s^2 a hand-over may change a joint's acceleration 
 
 @dataclass(frozen=True, eq=False)
 class ContinuityState:
-    position_error: np.ndarray  # (nq,) rad
-    velocity_error: np.ndarray  # (nq,) rad per unit phase
-    acceleration_error: np.ndarray  # (nq,) rad per unit phase^2
+    error: np.ndarray  # (3 nq,): position (rad), velocity (rad per unit phase), acceleration (rad per unit phase^2)
     violation: float
+
+    @property
+    def position_error(self) -> np.ndarray:
+        return self.error[: len(self.error) // 3]
+
+    @property
+    def velocity_error(self) -> np.ndarray:
+        n = len(self.error) // 3
+        return self.error[n: 2 * n]
+
+    @property
+    def acceleration_error(self) -> np.ndarray:
+        return self.error[2 * (len(self.error) // 3):]
 
 
 class Continuity:
@@ -43,35 +54,28 @@ class Continuity:
     def __init__(self, promp, phase: float, given, phase_rate: float, position_tol: float = 1e-4,
                  velocity_tol: float = 1e-3, acceleration_tol: float = ACCELERATION_TOL, tolerance: float = 1e-6):
         self.promp, self.nq = promp, promp.n_joints
-        self.phi = promp.basis(float(phase))
-        self.dphi = promp.basis(float(phase), 1)
-        self.ddphi = promp.basis(float(phase), 2)
-        wm = promp.weight_matrix(given)
-        self.q_now, self.dq_now, self.ddq_now = wm @ self.phi, wm @ self.dphi, wm @ self.ddphi
+        basis = np.concatenate(promp.basis.with_derivatives(float(phase)))  # (3, N): phi, phi', phi''
+        self.phi, self.dphi, self.ddphi = basis
         self.rate = float(phase_rate)
         self.position_tol = float(position_tol)
         self.dq_tol = float(velocity_tol) / self.rate
         self.ddq_tol = float(acceleration_tol) / self.rate**2
         self.tolerance = float(tolerance)
-        basis = np.vstack([self.phi, self.dphi, self.ddphi])
-        self.A = np.vstack([block_rows(b, self.nq) for b in basis])
+        self.A = block_rows(basis, self.nq)
         # the rows' basis and joints never change, only their bounds: built once, bounds left empty
         self._template = JointRows.blocks(basis, self.nq, np.zeros(0), np.zeros(0))
-        self.target = np.concatenate([self.q_now, self.dq_now, self.ddq_now])
+        self.target = self.A @ np.asarray(given, dtype=float)  # the executed plan's q, q', q'' at phase
         self.tol = np.repeat([self.position_tol, self.dq_tol, self.ddq_tol], self.nq)
+        self._per_second = np.repeat([1.0, self.rate, self.rate**2], self.nq)  # to rad, rad/s, rad/s^2
 
     def evaluate(self, w, jacobian: bool = False) -> ContinuityState:
-        wm = self.promp.weight_matrix(w)
-        dp, dv, da = wm @ self.phi - self.q_now, wm @ self.dphi - self.dq_now, wm @ self.ddphi - self.ddq_now
-        over = max(float(np.max(np.abs(dp))) - self.position_tol,
-                   (float(np.max(np.abs(dv))) - self.dq_tol) * self.rate,
-                   (float(np.max(np.abs(da))) - self.ddq_tol) * self.rate**2)
-        return ContinuityState(dp, dv, da, max(over - self.tolerance, 0.0))
+        err = self.A @ np.asarray(w, dtype=float) - self.target
+        over = float(np.max((np.abs(err) - self.tol) * self._per_second))
+        return ContinuityState(err, max(over - self.tolerance, 0.0))
 
     def rows(self, state: ContinuityState, trust: np.ndarray) -> JointRows:
-        err = np.concatenate([state.position_error, state.velocity_error, state.acceleration_error])
         rows = self._template
-        return JointRows(rows.basis, rows.joints, self.nq, -self.tol - err, self.tol - err)
+        return JointRows(rows.basis, rows.joints, self.nq, -self.tol - state.error, self.tol - state.error)
 
     def equalities(self, acceleration: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``E w = e``: the plans that continue the executed one's position and velocity
@@ -85,3 +89,4 @@ class Continuity:
         """Every row as ``g(w) >= 0`` and its gradient."""
         err = self.A @ np.asarray(w, dtype=float) - self.target
         return np.concatenate([self.tol - err, self.tol + err]), np.vstack([-self.A, self.A])
+

@@ -60,9 +60,7 @@ class JointLimits:
         self.promp, self.nq = promp, promp.n_joints
         self.z = span(float(phase), max(int(n_samples), 2))
         self.h = float(self.z[1] - self.z[0])
-        self.phi = promp.basis(self.z)
-        self.dphi = promp.basis(self.z, 1)
-        self.ddphi = promp.basis(self.z, 2)
+        self.phi, self.dphi, self.ddphi = promp.basis.with_derivatives(self.z)
         self.b2 = promp.basis.derivative_bound(2)
         self.b3 = promp.basis.derivative_bound(3)
         self.b4 = promp.basis.derivative_bound(4)

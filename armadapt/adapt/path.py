@@ -175,17 +175,27 @@ class PathCheck:
         if last is not None and np.array_equal(last[0], w):
             return last[1]
         wm = self.promp.weight_matrix(w)
-        out = (wm, np.ascontiguousarray(self.phi_fine @ wm.T), self.curvature(w))
-        self._last_profile = (w.copy(), out)
+        curvature, speed = self._bounds(wm)
+        out = (wm, np.ascontiguousarray(self.phi_fine @ wm.T), curvature)
+        self._last_profile = (w.copy(), out, speed)
         return out
+
+    def joint_speed(self, w) -> np.ndarray:
+        """(nq,): ``Q1_i``, a bound on ``|q_i'|`` over the rest of plan ``w`` (rad per unit
+        phase; the fine grid's largest plus ``h_f^2 / 8 M3_i`` for what lies between)."""
+        self.profile(w)
+        return self._last_profile[2]
 
     def curvature(self, w) -> np.ndarray:
         """(B,): ``M_b``, a bound on ``|d^2 x / dz^2|`` of any point of body b (m per unit
         phase squared) over the rest of the plan (module docstring)."""
-        out = np.empty(len(self.lever))
-        _curvature(self.promp.weight_matrix(w), self.dphi_fine, self.ddphi_fine, self.b3, self.h_fine, self.lever,
-                   out)
-        return out
+        return self._bounds(self.promp.weight_matrix(w))[0]
+
+    def _bounds(self, wm) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`curvature` and :meth:`joint_speed` of weight matrix ``wm``, in one pass."""
+        out, speed = np.empty(len(self.lever)), np.empty(self.nq)
+        _curvature(wm, self.dphi_fine, self.ddphi_fine, self.b3, self.h_fine, self.lever, out, speed)
+        return out, speed
 
     def clearance(self, w, jacobian: bool = False, nearest: int = 3, known: np.ndarray | None = None,
                   cushion: np.ndarray | None = None) -> PathClearance:
@@ -440,10 +450,11 @@ def _gather_spheres(points, sphere_r, m, lo, hi, centers, radii, g_centre, g_rad
 
 
 @numba.njit(cache=True, nogil=True)
-def _curvature(wm, dphi, ddphi, b3, h, lever, out):  # pragma: no cover - compiled
+def _curvature(wm, dphi, ddphi, b3, h, lever, out, speed):  # pragma: no cover - compiled
     """``out[b] = sum_i rho_bi Q2_i + 2 max_i rho_bi (sum_i carried Q1_i)^2`` with ``Q1``, ``Q2``
     the largest ``|q'|``, ``|q''|`` of each joint over the fine grid, padded for what lies
-    between fine phases by the third-derivative bound ``M3_i = sum_n b3_n |w_in - c_i|``."""
+    between fine phases by the third-derivative bound ``M3_i = sum_n b3_n |w_in - c_i|``;
+    ``speed[i] = Q1_i``."""
     nq, n = wm.shape
     q1, q2 = np.zeros(nq), np.zeros(nq)
     for i in range(nq):
@@ -462,10 +473,12 @@ def _curvature(wm, dphi, ddphi, b3, h, lever, out):  # pragma: no cover - compil
         q1[i] += h * h / 8.0 * m3
         q2[i] += 0.5 * h * m3
     for b in range(lever.shape[0]):
-        linear, speed, reach = 0.0, 0.0, 0.0
+        linear, carried, reach = 0.0, 0.0, 0.0
         for i in range(nq):
             linear += lever[b, i] * q2[i]
             if lever[b, i] > 0.0:
-                speed += q1[i]
+                carried += q1[i]
                 reach = max(reach, lever[b, i])
-        out[b] = linear + 2.0 * reach * speed * speed
+        out[b] = linear + 2.0 * reach * carried * carried
+    for i in range(nq):
+        speed[i] = q1[i]

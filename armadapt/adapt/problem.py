@@ -24,7 +24,7 @@ has gone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import linalg
@@ -56,6 +56,13 @@ LINEAR_PIECES = ("limits", "continuity", "goal")
 WELL_POSED = 1e-9  # smallest / largest eigenvalue of the projector's Gram matrix it is built with
 
 
+def _solve_with_inverse_trace(gram: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(G^-1 rhs, trace(G^-1))`` from one factorisation of ``G`` (m, m)."""
+    m = len(gram)
+    x = np.linalg.solve(gram, np.hstack([rhs, np.eye(m)]))
+    return x[:, :-m], float(np.trace(x[:, -m:]))
+
+
 def inverse_objective_matrix(d_matrix: np.ndarray) -> np.ndarray:
     """``D^-1`` (exact for a diagonal ``D``)."""
     if np.count_nonzero(d_matrix - np.diag(np.diag(d_matrix))) == 0:
@@ -70,23 +77,24 @@ class Evaluation:
     weights: np.ndarray
     states: dict
     objective: float
+    violation: float = field(init=False)
+    """Largest violation any plan can still change (m for clearance, rad or rad/s for the
+    others)."""
+    linear_violation: float = field(init=False)
+    """Largest violation of the pieces linear in ``w`` (limits, continuity, goal; rad or
+    rad/s): a plan that keeps these exists whenever the motion can still arrive within the
+    limits, so they come before any clearance."""
+
+    def __post_init__(self):
+        # an SQP run compares these a dozen times an iteration: worked out once (the
+        # states never change after the evaluation)
+        object.__setattr__(self, "violation", max(s.violation for s in self.states.values()))
+        object.__setattr__(self, "linear_violation", max(
+            (s.violation for n, s in self.states.items() if n in LINEAR_PIECES), default=0.0))
 
     @property
     def clearance(self) -> ClearanceState:
         return self.states["clearance"]
-
-    @property
-    def violation(self) -> float:
-        """Largest violation any plan can still change (m for clearance, rad or rad/s for
-        the others)."""
-        return max(s.violation for s in self.states.values())
-
-    @property
-    def linear_violation(self) -> float:
-        """Largest violation of the pieces linear in ``w`` (limits, continuity, goal; rad or
-        rad/s): a plan that keeps these exists whenever the motion can still arrive within
-        the limits, so they come before any clearance."""
-        return max((s.violation for n, s in self.states.items() if n in LINEAR_PIECES), default=0.0)
 
     @property
     def clearance_violation(self) -> float:
@@ -168,12 +176,17 @@ class DeformationProblem:
             targets = np.concatenate([r[1] for r in rows])
             spread = self.d_inverse() @ e.T  # (n, m)
             gram = e @ spread
-            if acceleration:
+            trace = float(np.trace(gram))
+            ridge = 1e-12 * max(trace / len(gram), 1e-300)
+            gain, inverse_trace = _solve_with_inverse_trace(gram + ridge * np.eye(len(gram)), spread.T)
+            # well posed: lambda_min > WELL_POSED lambda_max, shown cheaply where it holds by
+            # lambda_min >= 1 / trace(G^-1) and lambda_max <= trace(G) (in four replans of
+            # five on the crossing bench), else from the eigenvalues
+            if acceleration and not 1.0 / inverse_trace - ridge > WELL_POSED * trace:
                 eig = np.linalg.eigvalsh(gram)
                 if not eig[0] > WELL_POSED * eig[-1]:
                     continue
-            gram += 1e-12 * max(float(np.trace(gram)) / len(gram), 1e-300) * np.eye(len(gram))
-            return e, targets, np.linalg.solve(gram, spread.T).T  # gram is symmetric
+            return e, targets, gain.T  # gram is symmetric
         raise AssertionError("unreachable: the projector without acceleration is always built")
 
     def d_inverse(self) -> np.ndarray:

@@ -94,12 +94,14 @@ def joint_rows(basis_rows: np.ndarray, joints: np.ndarray, n_joints: int) -> np.
 
 def block_rows(basis_row: np.ndarray, n_joints: int) -> np.ndarray:
     """``(n_joints, n_joints * N)``: row i applies ``basis_row`` (N,) to joint i's weights
-    (one row per joint, as :func:`joint_rows` with every joint once)."""
-    n = len(basis_row)
-    out = np.zeros((n_joints, n_joints, n))
+    (one row per joint, as :func:`joint_rows` with every joint once). Basis rows (B, N)
+    give each one's rows in turn, ``(B n_joints, n_joints N)``: row ``b n_joints + i``."""
+    rows = np.atleast_2d(basis_row)
+    n_rows, n = rows.shape
+    out = np.zeros((n_rows, n_joints, n_joints, n))
     index = np.arange(n_joints)
-    out[index, index] = basis_row
-    return out.reshape(n_joints, n_joints * n)
+    out[:, index, index, :] = rows[:, None, :]
+    return out.reshape(n_rows * n_joints, n_joints * n)
 
 
 def trust_per_joint(trust: np.ndarray, n_joints: int) -> np.ndarray:

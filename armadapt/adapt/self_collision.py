@@ -157,7 +157,7 @@ class SelfClearance:
         wm, q_fine, curvature = path.profile(w)  # (nq, N), (F, nq), (B,)
         half = 0.5 * (path.z[1] - path.z[0]) if len(path.z) > 1 else 0.0
         n_wp, n_pair = len(path.z), len(self.pairs)
-        rel_bound = self._excursion(wm, q_fine, n_wp) @ self.rel_lever.T  # (J, P) m
+        rel_bound = self._excursion(w, q_fine, n_wp) @ self.rel_lever.T  # (J, P) m
         slack = np.full((n_wp, n_pair), np.inf)
         sample = np.zeros((n_wp, n_pair), dtype=np.int64)
         jac = np.zeros((n_wp, n_pair, self.nq) if jacobian else (1, 1, 1))
@@ -170,15 +170,13 @@ class SelfClearance:
         violation = float(max(0.0, -later.min())) if later.size else 0.0
         return SelfState(slack, sample, jac if jacobian else None, violation)
 
-    def _excursion(self, wm, q_fine, n_wp: int) -> np.ndarray:
+    def _excursion(self, w, q_fine, n_wp: int) -> np.ndarray:
         """(J, nq): how far each joint gets from its waypoint value within each window
-        (module docstring)."""
+        (module docstring): the fine phases' largest, plus half a fine interval at the
+        joint's speed bound."""
         path = self.path
-        h = path.h_fine
-        mid = 0.5 * (wm.min(axis=1) + wm.max(axis=1))
-        q1 = np.abs(path.dphi_fine @ wm.T).max(axis=0) + h * h / 8.0 * (np.abs(wm - mid[:, None]) @ path.b3)
-        out = np.empty((n_wp, wm.shape[0]))
-        _excursions(q_fine, 2 * SUBSAMPLES, SUBSAMPLES, 0.5 * h * q1, out)
+        out = np.empty((n_wp, self.nq))
+        _excursions(q_fine, 2 * SUBSAMPLES, SUBSAMPLES, 0.5 * path.h_fine * path.joint_speed(w), out)
         return out
 
     def _known(self, w, state: SelfState, weights, cushion: float) -> SelfState | None:
