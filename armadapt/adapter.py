@@ -63,6 +63,7 @@ import numpy as np
 import ruckig
 
 from . import checks
+from .adapt.path import span
 from .adapt.ssm import MinHold, SpeedSeparationMonitor
 from .basis import joint_state_at
 from .errors import ArmadaptError, InputError
@@ -312,8 +313,8 @@ class Adapter:
         self.robot.capsule_clearance.approach(now[0][0], now[0][1], np.zeros((1, 3)), np.zeros(1))
         # the rest of the path against a person who stopped (the resume check; its first
         # call loaded two kernels inside a step: 11 ms)
-        rest = promp.trajectory(self.weights, np.linspace(0.5, 1.0, 16))
-        self.robot.capsule_clearance.nearest(rest, np.full((1, 3), 1e3), np.full(1, 0.05), 1, False)
+        rest = promp.trajectory(self.weights, span(0.5, 16))
+        self.robot.capsule_clearance.separation(rest, np.full((1, 3), 1e3), np.full(1, 0.05))
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
         warm.update(0.0, np.zeros(3))
         warm.update(0.01, np.zeros(3))
@@ -625,9 +626,9 @@ class Adapter:
         person = self._person_spheres()
         key = (id(person), self.phase, id(self.weights))
         if self._rest_clearance is None or self._rest_clearance[0] != key:
-            q = self.motions[self.motion].trajectory(self.weights, np.linspace(self.phase, 1.0, samples))
-            clearance = self.robot.capsule_clearance.nearest(q, person[0], person[1], 1, False).min
-            self._rest_clearance = (key, float(clearance), person, self.weights)  # keeps the keys' objects alive
+            q = self.motions[self.motion].trajectory(self.weights, span(self.phase, samples))
+            clearance = self.robot.capsule_clearance.separation(q, person[0], person[1])
+            self._rest_clearance = (key, clearance, person, self.weights)  # keeps the keys' objects alive
         return self._rest_clearance[1]
 
     def _ssm_cap(self) -> float:

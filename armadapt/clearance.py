@@ -253,6 +253,18 @@ class CapsuleClearance:
                         np.array(radii, dtype=float), rots, origins, normal)
         return float(out[0]), float(out[1]), int(out[2]), normal
 
+    def separation(self, q: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> float:
+        """Smallest distance (m) between the arm at any of the configurations ``q`` (K, nq)
+        and spheres (n, 3) of ``radii`` (n,) (a control loop's fast path, as
+        :meth:`approach`: no validation; finite float arrays)."""
+        ch = self.chain
+        rots = np.empty((ch.n_joints, 3, 3))
+        origins = np.empty((ch.n_joints, 3))
+        return float(_separation(np.array(q, dtype=float, order="C", ndmin=2), ch.parent, ch.rot, ch.trans, ch.axis,
+                                 ch.kind, ch.q_index, self.prim_a, self.prim_b, self.prim_r, self.prim_joint,
+                                 np.array(centres, dtype=float, order="C"), np.array(radii, dtype=float), rots,
+                                 origins))
+
     def world_segments(self, q) -> tuple[np.ndarray, np.ndarray]:
         """World endpoints (P, 3), (P, 3) of every capsule at configuration ``q``."""
         a, b = self.world_segments_batch(np.atleast_2d(q))
@@ -573,6 +585,29 @@ def _approach(q, dq, step, parent, rot, trans, axis, kind, q_index, prim_a, prim
     mx, my, mz = a0 + best_t * (b0 - a0), a1 + best_t * (b1 - a1), a2 + best_t * (b2 - a2)
     speed = ((mx - wx) * normal[0] + (my - wy) * normal[1] + (mz - wz) * normal[2]) / step
     return best, speed, float(best_i)
+
+
+@numba.njit(cache=True, nogil=True)
+def _separation(qs, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint, centres, radii,
+                rots, origins):  # pragma: no cover - compiled
+    """Smallest capsule-sphere distance over configurations ``qs`` (K, nq) (see
+    CapsuleClearance.separation)."""
+    motion, local = np.empty((3, 3)), np.empty((3, 3))
+    best = np.inf
+    for k in range(qs.shape[0]):
+        fk_one(qs[k], parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
+        for p in range(prim_r.shape[0]):
+            a0, a1, a2, b0, b1, b2 = _placed(rots, origins, prim_joint[p], prim_a[p], prim_b[p])
+            abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
+            denom = abx * abx + aby * aby + abz * abz
+            for i in range(centres.shape[0]):
+                cx, cy, cz = centres[i, 0], centres[i, 1], centres[i, 2]
+                t = 0.0
+                if denom > 1e-24:
+                    t = min(max(((cx - a0) * abx + (cy - a1) * aby + (cz - a2) * abz) / denom, 0.0), 1.0)
+                d = np.sqrt((cx - a0 - t * abx) ** 2 + (cy - a1 - t * aby) ** 2 + (cz - a2 - t * abz) ** 2)
+                best = min(best, d - prim_r[p] - radii[i])
+    return best
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

@@ -39,6 +39,30 @@ def test_capsule_kernel_matches_coal(robots, name):
                 assert got[body, s] == pytest.approx(best, abs=1e-9)
 
 
+@pytest.mark.parametrize("name", ROBOTS)
+def test_separation_along_configurations_matches_coal(robots, name):
+    """The control loop's lean separation (the rest of a path against the person) is the
+    smallest of Coal's capsule-sphere distances over every configuration."""
+    robot = robots[name]
+    rng = np.random.default_rng(4)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    req.enable_signed_distance = True
+    cc = robot.capsule_clearance
+    for _ in range(4):
+        qs = rng.uniform(robot.lower, robot.upper, (6, robot.nq))
+        centres, radii = spheres_near_arm(robot, qs[-1], 3, rng, spread=0.4)  # near the last one
+        best = np.inf
+        for q in qs:
+            a, b = cc.world_segments(q)
+            for p in range(len(a)):
+                shape, tf = capsule_shape(a[p], b[p], cc.capsules[p].radius)
+                for s in range(len(radii)):
+                    res.clear()
+                    sphere_tf = coal.Transform3s(np.eye(3), centres[s])
+                    best = min(best, coal.distance(shape, tf, coal.Sphere(radii[s]), sphere_tf, req, res))
+        assert cc.separation(qs, centres, radii) == pytest.approx(best, abs=1e-9)
+
+
 def _one_capsule_robot(tmp_path):
     """A 1-joint arm whose link is one capsule: radius 0.1, axis along z from 0 to 0.5."""
     urdf = tmp_path / "stick.urdf"
