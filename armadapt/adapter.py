@@ -86,6 +86,10 @@ MODES = ("none", "spatial", "temporal", "hybrid")
 STOP_FRACTION = 2e-3  # of the nominal rate: below this the arm counts as stopped
 MOVE_FRACTION = 5e-2  # of the nominal rate: above this a stopped arm counts as moving again
 SLOW_FRACTION = 0.98  # of the nominal rate: below this (and not speeding up) the arm is slowing
+# ... and slowing until back above this: a UR5 whose velocity cap hovered at 0.975-0.98 of
+# its nominal rate (a plan deformed around a parked hand) said "slowing" and "deformed"
+# in turn, five changes in 0.2 s
+SLOWED_FRACTION = 0.99
 SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at rest moves again
 SSM_HOLD = 0.2  # s: the speed-and-separation cap is the lowest of this long (it follows a marker's noise)
 CLOCK_EPS = 1e-9  # s: a hand-over due at a sum of periods is due at the cycle that rounds just below it
@@ -734,8 +738,10 @@ class Adapter:
         """The word, with hysteresis on stopping: at rest below ``STOP_FRACTION`` of the
         nominal rate, moving again only above ``MOVE_FRACTION``; and on slowing: below
         ``SLOW_FRACTION`` of it and not speeding up, slowing until the rate is back above
-        it (a speed-and-separation cap that follows a marker's noise moves the rate up and
-        down by a little: one slow-down, not a stutter of slowing and executing). A hard
+        ``SLOWED_FRACTION`` (a speed-and-separation cap that follows a marker's noise
+        moves the rate up and down by a little, and so does the velocity cap of a plan
+        re-deformed at every replan: one slow-down, not a stutter of slowing and
+        executing). A hard
         stop the schedule asks of an arm already slowing or stopped below
         ``MOVE_FRACTION`` of the nominal rate keeps that word: there is nothing left to
         brake hard (a schedule re-solved at each replan near the stop says "hard_stop"
@@ -749,8 +755,9 @@ class Adapter:
             stopped = self._word_state is Word.STOPPED
             if self.rate < STOP_FRACTION * nominal or (stopped and self.rate < MOVE_FRACTION * nominal):
                 word = Word.STOPPED
-            elif (self.rate < SLOW_FRACTION * nominal and word in (Word.EXECUTING, Word.DEFORMED)
-                  and (self.rate_dot <= 0 or self._word_state is Word.SLOWING)):
+            elif word in (Word.EXECUTING, Word.DEFORMED) and (
+                    (self.rate < SLOW_FRACTION * nominal and self.rate_dot <= 0)
+                    or (self.rate < SLOWED_FRACTION * nominal and self._word_state is Word.SLOWING)):
                 word = Word.SLOWING
         self._word_state = word
         return word

@@ -185,3 +185,25 @@ def test_no_kernel_is_compiled_or_loaded_after_the_adapter_is_built(threaded):
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip().splitlines()[-1] == "none"
+
+
+def test_a_rate_hovering_below_nominal_says_slowing_once(panda, motions):
+    """A plan re-deformed at every replan can cap the rate just below the slowing
+    threshold, a little up and down: the word goes to "slowing" once and back once the
+    rate is clearly up again, not in turn with "deformed" at every wobble (a UR5 said
+    each five times in 0.2 s)."""
+    from armadapt.adapter import SLOW_FRACTION, SLOWED_FRACTION
+    from armadapt.status import Word
+
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial")
+    adapter.step(DT, [2.0, 2.0, 2.0])
+    nominal = adapter._nominal()
+    rng = np.random.default_rng(3)
+    wobble = SLOW_FRACTION + rng.uniform(-0.004, 0.004, 200)  # around the threshold
+    rates = np.concatenate([np.ones(5), wobble, np.full(5, SLOWED_FRACTION + 0.002)]) * nominal
+    words = []
+    for before, rate in zip(np.concatenate([[rates[0]], rates[:-1]]), rates, strict=True):
+        adapter.rate, adapter.rate_dot = rate, (rate - before) / DT
+        words.append(adapter._word(Word.DEFORMED))
+    changes = [b for a, b in zip(words, words[1:], strict=False) if a is not b]
+    assert changes == [Word.SLOWING, Word.DEFORMED], changes
