@@ -741,10 +741,9 @@ class Adapter:
         ``SLOWED_FRACTION`` (a speed-and-separation cap that follows a marker's noise
         moves the rate up and down by a little, and so does the velocity cap of a plan
         re-deformed at every replan: one slow-down, not a stutter of slowing and
-        executing). A hard
-        stop the schedule asks of an arm already slowing or stopped below
-        ``MOVE_FRACTION`` of the nominal rate keeps that word: there is nothing left to
-        brake hard (a schedule re-solved at each replan near the stop says "hard_stop"
+        executing). A hard stop the schedule asks of an arm already slowing or stopped
+        below ``MOVE_FRACTION`` of the nominal rate keeps that word: there is nothing left
+        to brake hard (a schedule re-solved at each replan near the stop says "hard_stop"
         and "slowing" in turn)."""
         nominal = self._nominal()
         moving_words = (Word.EXECUTING, Word.DEFORMED, Word.SLOWING, Word.RESUMING)

@@ -89,4 +89,3 @@ class Continuity:
         """Every row as ``g(w) >= 0`` and its gradient."""
         err = self.A @ np.asarray(w, dtype=float) - self.target
         return np.concatenate([self.tol - err, self.tol + err]), np.vstack([-self.A, self.A])
-
