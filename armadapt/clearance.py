@@ -557,23 +557,8 @@ def _approach(q, dq, step, parent, rot, trans, axis, kind, q_index, prim_a, prim
     arithmetic only: it runs in every control cycle."""
     motion, local = np.empty((3, 3)), np.empty((3, 3))
     fk_one(q, parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
-    best, best_p, best_i, best_t = np.inf, -1, -1, 0.0
-    wx, wy, wz = 0.0, 0.0, 0.0
-    for p in range(prim_r.shape[0]):
-        j = prim_joint[p]
-        a0, a1, a2, b0, b1, b2 = _placed(rots, origins, j, prim_a[p], prim_b[p])
-        abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
-        denom = abx * abx + aby * aby + abz * abz
-        for i in range(centres.shape[0]):
-            cx, cy, cz = centres[i, 0], centres[i, 1], centres[i, 2]
-            t = 0.0
-            if denom > 1e-24:
-                t = min(max(((cx - a0) * abx + (cy - a1) * aby + (cz - a2) * abz) / denom, 0.0), 1.0)
-            x0, x1, x2 = a0 + t * abx, a1 + t * aby, a2 + t * abz
-            d = np.sqrt((cx - x0) ** 2 + (cy - x1) ** 2 + (cz - x2) ** 2) - prim_r[p] - radii[i]
-            if d < best:
-                best, best_p, best_i, best_t = d, p, i, t
-                wx, wy, wz = x0, x1, x2
+    best, best_p, best_i, best_t, wx, wy, wz = _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint,
+                                                             centres, radii)
     if best_p < 0:
         normal[:] = 0.0
         return best, 0.0, -1.0
@@ -596,18 +581,32 @@ def _separation(qs, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, pri
     best = np.inf
     for k in range(qs.shape[0]):
         fk_one(qs[k], parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
-        for p in range(prim_r.shape[0]):
-            a0, a1, a2, b0, b1, b2 = _placed(rots, origins, prim_joint[p], prim_a[p], prim_b[p])
-            abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
-            denom = abx * abx + aby * aby + abz * abz
-            for i in range(centres.shape[0]):
-                cx, cy, cz = centres[i, 0], centres[i, 1], centres[i, 2]
-                t = 0.0
-                if denom > 1e-24:
-                    t = min(max(((cx - a0) * abx + (cy - a1) * aby + (cz - a2) * abz) / denom, 0.0), 1.0)
-                d = np.sqrt((cx - a0 - t * abx) ** 2 + (cy - a1 - t * aby) ** 2 + (cz - a2 - t * abz) ** 2)
-                best = min(best, d - prim_r[p] - radii[i])
+        best = min(best, _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii)[0])
     return best
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii):  # pragma: no cover
+    """The closest capsule-sphere pair of the arm placed at ``rots``, ``origins``:
+    ``(distance, capsule, sphere, segment parameter t, witness point x, y, z)`` (capsule
+    -1 for no pair)."""
+    best, best_p, best_i, best_t = np.inf, -1, -1, 0.0
+    wx, wy, wz = 0.0, 0.0, 0.0
+    for p in range(prim_r.shape[0]):
+        a0, a1, a2, b0, b1, b2 = _placed(rots, origins, prim_joint[p], prim_a[p], prim_b[p])
+        abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
+        denom = abx * abx + aby * aby + abz * abz
+        for i in range(centres.shape[0]):
+            cx, cy, cz = centres[i, 0], centres[i, 1], centres[i, 2]
+            t = 0.0
+            if denom > 1e-24:
+                t = min(max(((cx - a0) * abx + (cy - a1) * aby + (cz - a2) * abz) / denom, 0.0), 1.0)
+            x0, x1, x2 = a0 + t * abx, a1 + t * aby, a2 + t * abz
+            d = np.sqrt((cx - x0) ** 2 + (cy - x1) ** 2 + (cz - x2) ** 2) - prim_r[p] - radii[i]
+            if d < best:
+                best, best_p, best_i, best_t = d, p, i, t
+                wx, wy, wz = x0, x1, x2
+    return best, best_p, best_i, best_t, wx, wy, wz
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

@@ -16,12 +16,19 @@ def spheres_near_arm(robot, q, n, rng, spread=0.25):
     return anchors + rng.normal(0, spread, (n, 3)), rng.uniform(0.02, 0.15, n)
 
 
+def coal_capsule_sphere(cc, a, b, p, centre, radius) -> float:
+    """Coal's signed distance (m) between capsule ``p`` of ``cc`` (world end points
+    ``a[p]``, ``b[p]``) and a sphere."""
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    req.enable_signed_distance = True
+    shape, tf = capsule_shape(a[p], b[p], cc.capsules[p].radius)
+    return coal.distance(shape, tf, coal.Sphere(radius), coal.Transform3s(np.eye(3), centre), req, res)
+
+
 @pytest.mark.parametrize("name", ROBOTS)
 def test_capsule_kernel_matches_coal(robots, name):
     robot = robots[name]
     rng = np.random.default_rng(1)
-    req, res = coal.DistanceRequest(), coal.DistanceResult()
-    req.enable_signed_distance = True
     cc = robot.capsule_clearance
     for _ in range(5):
         q = rng.uniform(robot.lower, robot.upper)
@@ -30,12 +37,8 @@ def test_capsule_kernel_matches_coal(robots, name):
         a, b = cc.world_segments(q)
         for body in range(cc.n_bodies):
             for s in range(len(radii)):
-                best = np.inf
-                for p in range(cc.body_start[body], cc.body_start[body + 1]):
-                    shape, tf = capsule_shape(a[p], b[p], cc.capsules[p].radius)
-                    res.clear()
-                    sphere_tf = coal.Transform3s(np.eye(3), centres[s])
-                    best = min(best, coal.distance(shape, tf, coal.Sphere(radii[s]), sphere_tf, req, res))
+                best = min(coal_capsule_sphere(cc, a, b, p, centres[s], radii[s])
+                           for p in range(cc.body_start[body], cc.body_start[body + 1]))
                 assert got[body, s] == pytest.approx(best, abs=1e-9)
 
 
@@ -45,8 +48,6 @@ def test_separation_along_configurations_matches_coal(robots, name):
     smallest of Coal's capsule-sphere distances over every configuration."""
     robot = robots[name]
     rng = np.random.default_rng(4)
-    req, res = coal.DistanceRequest(), coal.DistanceResult()
-    req.enable_signed_distance = True
     cc = robot.capsule_clearance
     for _ in range(4):
         qs = rng.uniform(robot.lower, robot.upper, (6, robot.nq))
@@ -54,12 +55,8 @@ def test_separation_along_configurations_matches_coal(robots, name):
         best = np.inf
         for q in qs:
             a, b = cc.world_segments(q)
-            for p in range(len(a)):
-                shape, tf = capsule_shape(a[p], b[p], cc.capsules[p].radius)
-                for s in range(len(radii)):
-                    res.clear()
-                    sphere_tf = coal.Transform3s(np.eye(3), centres[s])
-                    best = min(best, coal.distance(shape, tf, coal.Sphere(radii[s]), sphere_tf, req, res))
+            best = min(best, min(coal_capsule_sphere(cc, a, b, p, centres[s], radii[s])
+                                 for p in range(len(a)) for s in range(len(radii))))
         assert cc.separation(qs, centres, radii) == pytest.approx(best, abs=1e-9)
 
 

@@ -55,7 +55,6 @@ class Continuity:
                  velocity_tol: float = 1e-3, acceleration_tol: float = ACCELERATION_TOL, tolerance: float = 1e-6):
         self.promp, self.nq = promp, promp.n_joints
         basis = np.concatenate(promp.basis.with_derivatives(float(phase)))  # (3, N): phi, phi', phi''
-        self.phi, self.dphi, self.ddphi = basis
         self.rate = float(phase_rate)
         self.position_tol = float(position_tol)
         self.dq_tol = float(velocity_tol) / self.rate
