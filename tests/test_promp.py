@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 from helpers import smooth_demos
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
@@ -224,6 +224,7 @@ def test_load_missing_and_invalid_json(tmp_path):
 @given(key=st.sampled_from(["joint_names", "basis", "duration", "mu_w", "sigma_w", "noise", "format", "version"]),
        value=st.one_of(st.none(), st.integers(), st.floats(allow_nan=True), st.text(max_size=5),
                        st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=4)))
+@example(key="noise", value=[0.0, 0.0, 0.0])  # a valid file (found by a clean-clone CI run)
 def test_any_corrupted_field_is_a_clear_error(promp3, tmp_path, key, value):
     """A corrupted field either still makes a valid file or is a PrompFileError, never a crash."""
     doc = _doc(promp3)
@@ -234,9 +235,13 @@ def test_any_corrupted_field_is_a_clear_error(promp3, tmp_path, key, value):
         loaded = aa.ProMP.load(path)
     except PrompFileError as exc:
         assert str(path) in str(exc)
-    else:
-        assert key == "duration" and isinstance(value, int | float) and value > 0
-        assert loaded.duration == value
+    else:  # still valid: a positive duration, or one non-negative noise variance per joint
+        if key == "noise":
+            assert isinstance(value, list) and len(value) == promp3.n_joints
+            assert np.array_equal(loaded.noise, value) and np.all(loaded.noise >= 0)
+        else:
+            assert key == "duration" and isinstance(value, int | float) and value > 0
+            assert loaded.duration == value
 
 
 def test_a_promp_goes_to_movement_primitives_and_back_unchanged():
