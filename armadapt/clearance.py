@@ -265,6 +265,22 @@ class CapsuleClearance:
                                  np.array(centres, dtype=float, order="C"), np.array(radii, dtype=float), rots,
                                  origins))
 
+    def masked_separation(self, q: np.ndarray, group: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+                          bodies: np.ndarray) -> np.ndarray:
+        """(K,): the smallest distance (m) between the bodies ``bodies[group[k]]`` (G, B)
+        bool of the arm at ``q[k]`` (K, nq) and the spheres ``centres[group[k]]`` (G, S, 3)
+        of ``radii[group[k]]`` (G, S); inf where no body is asked for. A fast path of the
+        deformer (no validation; finite float arrays, ``group`` in ``0..G-1``)."""
+        ch = self.chain
+        q2 = np.array(q, dtype=float, order="C", ndmin=2)
+        out = np.empty(len(q2))
+        _masked_separation(q2, np.array(group, dtype=np.int64), ch.parent, ch.rot, ch.trans, ch.axis, ch.kind,
+                           ch.q_index, self.prim_a, self.prim_b, self.prim_r, self.prim_joint, self.body_start,
+                           np.array(centres, dtype=float, order="C"), np.array(radii, dtype=float, order="C"),
+                           np.array(bodies, dtype=np.bool_, order="C"), np.empty((ch.n_joints, 3, 3)),
+                           np.empty((ch.n_joints, 3)), out)
+        return out
+
     def world_segments(self, q) -> tuple[np.ndarray, np.ndarray]:
         """World endpoints (P, 3), (P, 3) of every capsule at configuration ``q``."""
         a, b = self.world_segments_batch(np.atleast_2d(q))
@@ -558,7 +574,7 @@ def _approach(q, dq, step, parent, rot, trans, axis, kind, q_index, prim_a, prim
     motion, local = np.empty((3, 3)), np.empty((3, 3))
     fk_one(q, parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
     best, best_p, best_i, best_t, wx, wy, wz = _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint,
-                                                             centres, radii)
+                                                             centres, radii, 0, prim_r.shape[0])
     if best_p < 0:
         normal[:] = 0.0
         return best, 0.0, -1.0
@@ -581,18 +597,36 @@ def _separation(qs, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, pri
     best = np.inf
     for k in range(qs.shape[0]):
         fk_one(qs[k], parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
-        best = min(best, _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii)[0])
+        best = min(best, _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii, 0,
+                                       prim_r.shape[0])[0])
     return best
 
 
+@numba.njit(cache=True, nogil=True)
+def _masked_separation(qs, group, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint,
+                       body_start, centres, radii, bodies, rots, origins, out):  # pragma: no cover - compiled
+    """``out[k]``: smallest distance between the bodies ``bodies[group[k]]`` of the arm at
+    ``qs[k]`` and the spheres ``centres[group[k]]`` (see CapsuleClearance.masked_separation)."""
+    motion, local = np.empty((3, 3)), np.empty((3, 3))
+    for k in range(qs.shape[0]):
+        g = group[k]
+        fk_one(qs[k], parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
+        best = np.inf
+        for b in range(bodies.shape[1]):
+            if bodies[g, b]:
+                best = min(best, _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres[g],
+                                               radii[g], body_start[b], body_start[b + 1])[0])
+        out[k] = best
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
-def _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii):  # pragma: no cover
-    """The closest capsule-sphere pair of the arm placed at ``rots``, ``origins``:
-    ``(distance, capsule, sphere, segment parameter t, witness point x, y, z)`` (capsule
-    -1 for no pair)."""
+def _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii, first, stop):  # pragma: no cover
+    """The closest pair of capsules ``first:stop`` of the arm placed at ``rots``,
+    ``origins`` and the spheres: ``(distance, capsule, sphere, segment parameter t,
+    witness point x, y, z)`` (capsule -1 for no pair)."""
     best, best_p, best_i, best_t = np.inf, -1, -1, 0.0
     wx, wy, wz = 0.0, 0.0, 0.0
-    for p in range(prim_r.shape[0]):
+    for p in range(first, stop):
         a0, a1, a2, b0, b1, b2 = _placed(rots, origins, prim_joint[p], prim_a[p], prim_b[p])
         abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
         denom = abx * abx + aby * aby + abz * abz

@@ -60,6 +60,31 @@ def test_separation_along_configurations_matches_coal(robots, name):
         assert cc.separation(qs, centres, radii) == pytest.approx(best, abs=1e-9)
 
 
+@pytest.mark.parametrize("name", ROBOTS)
+def test_masked_separation_matches_coal_body_by_body(robots, name):
+    """The start ranking's lean separation: per configuration, the smallest of Coal's
+    distances between the bodies its group asks for and that group's spheres (inf when it
+    asks for none)."""
+    robot = robots[name]
+    rng = np.random.default_rng(6)
+    cc = robot.capsule_clearance
+    body_of = cc.primitive_body
+    qs = rng.uniform(robot.lower, robot.upper, (8, robot.nq))
+    group = rng.integers(0, 3, len(qs))
+    spheres = [spheres_near_arm(robot, qs[k], 4, rng, spread=0.4) for k in range(3)]
+    centres, radii = np.array([c for c, _ in spheres]), np.array([r for _, r in spheres])
+    bodies = rng.random((3, cc.n_bodies)) < 0.5
+    bodies[2] = False
+    got = cc.masked_separation(qs, group, centres, radii, bodies)
+    for k, q in enumerate(qs):
+        g = group[k]
+        a, b = cc.world_segments(q)
+        want = min((coal_capsule_sphere(cc, a, b, p, centres[g, s], radii[g, s])
+                    for p in range(len(a)) if bodies[g, body_of[p]] for s in range(radii.shape[1])),
+                   default=np.inf)
+        assert got[k] == pytest.approx(want, abs=1e-9)
+
+
 def _one_capsule_robot(tmp_path):
     """A 1-joint arm whose link is one capsule: radius 0.1, axis along z from 0 to 0.5."""
     urdf = tmp_path / "stick.urdf"

@@ -115,12 +115,10 @@ def ranked(prob: DeformationProblem, ev: Evaluation, options: list[tuple[str, np
         path = prob.path
         n_opt, n_win = len(options), len(windows)
         q = np.einsum("jn,cdn->cjd", path.phi[windows], prob.promp.weight_matrix(weights)).reshape(-1, prob.nq)
-        centres = np.tile(path.groups.centre[windows], (n_opt, 1, 1))
-        radii = np.tile(path.groups.radius[windows], (n_opt, 1))
-        mask = np.tile(blocked[windows], (n_opt, 1))
-        clr = prob.robot.capsule_clearance.nearest(q, centres, radii, 1, False, path.activation, bodies=mask)
-        d = np.where(mask, clr.distance[:, :, 0], np.inf).reshape(n_opt, n_win, -1)
-        clear = np.maximum(prob.margin - d.min(axis=(1, 2)), 0.0)
+        d = prob.robot.capsule_clearance.masked_separation(q, np.tile(np.arange(n_win), n_opt),
+                                                           path.groups.centre[windows], path.groups.radius[windows],
+                                                           blocked[windows])
+        clear = np.maximum(prob.margin - d.reshape(n_opt, n_win).min(axis=1), 0.0)
     else:
         clear = np.zeros(len(options))
     score = clear + limit
