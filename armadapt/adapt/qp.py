@@ -90,22 +90,15 @@ class StepQP:
         n, m_soft = len(cols), sum(len(r) for r in blocks if r.kind == "soft")
         c, lo, hi = _constraint_matrix(blocks, cols, n_all, s)
         _finish_rows(c, lo, hi, m_soft, box, not exact)
-        h = self._hessian(cols)
-        g = np.empty(n + 1)
-        g[:n] = s * grad[cols]
-        g[n] = self.price
-        if self.damped and not exact:
-            # Levenberg-Marquardt: H + lam diag(H), lam such that the free step just fits the
-            # box; the box (doubled) then rarely binds, and an active-set QP with few active
-            # bounds is fast
-            diagonal = h.reshape(-1)[: n * (n + 2): n + 2]  # a view of H's first n diagonal entries
-            lam = max(float(np.max(np.abs(g[:n]) / (diagonal * box))) - 1.0, 0.0)
-            diagonal *= 1.0 + lam
-            box = 2.0 * box
-        box_lo, box_hi = np.zeros(n + 1), np.empty(n + 1)
-        box_lo[:n], box_hi[:n], box_hi[n] = -box, box, max(tau_max, 0.0)
+        h, g = self._hessian(cols), np.empty(n + 1)
+        upper, lower = np.empty(n + 1 + len(c)), np.empty(n + 1 + len(c))
+        # Levenberg-Marquardt when damped (and not exact): H + lam diag(H), lam such that
+        # the free step just fits the box; the box (doubled) then rarely binds, and an
+        # active-set QP with few active bounds is fast
+        _step_data(h, g, upper, lower, grad, cols, s, box, self.price, max(tau_max, 0.0), lo, hi,
+                   self.damped and not exact)
         solve = self._daqp if self.engine == "daqp" else self._proxqp
-        x = solve(h, g, c, lo, hi, box_lo, box_hi)
+        x = solve(h, g, c, lower, upper)
         if x is None:
             return None
         dw = np.zeros(n_all)
@@ -125,19 +118,20 @@ class StepQP:
             self._h_base = (key, base)
         return self._h_base[1].copy()
 
-    def _daqp(self, h, g, c, lo, hi, box_lo, box_hi):
+    def _daqp(self, h, g, c, lower, upper):
+        """DAQP on ``lower <= (x, C x) <= upper`` (the box, then the rows)."""
         self.calls += 1
-        upper = np.concatenate([box_hi, np.minimum(hi, 1e30)])
-        lower = np.concatenate([box_lo, np.maximum(lo, -1e30)])
-        x, _, flag, info = daqp.solve(h, g, np.ascontiguousarray(c), upper, lower,
-                                      np.zeros(len(upper), dtype=np.int32), primal_tol=self.eps)
+        x, _, flag, info = daqp.solve(h, g, c, upper, lower, np.zeros(len(upper), dtype=np.int32),
+                                      primal_tol=self.eps)
         if flag < 1:
             self.failures += 1
             return None
         return np.asarray(x), int(info["iterations"])
 
-    def _proxqp(self, h, g, c, lo, hi, box_lo, box_hi):
+    def _proxqp(self, h, g, c, lower, upper):
+        """ProxQP on the same problem (the box as its box constraints)."""
         n, m = len(g), len(c)
+        box_lo, box_hi, lo, hi = lower[:n], upper[:n], lower[n:], upper[n:]
         self.calls += 1
         key = (n, m)
         qp = self._solvers.get(key)
@@ -178,7 +172,7 @@ def _constraint_matrix(blocks: list, cols: np.ndarray, n_all: int, s: np.ndarray
         if isinstance(r, JointRows):
             _write_joint_rows(c, start, r.basis, r.joints, column, s)
         else:
-            c[start:stop, :n] = r.A[:, cols] * s
+            _write_dense_rows(c, start, r.A, cols, s)
         lo[start:stop] = r.lo
         if r.kind == "soft":
             c[start:stop, n] = 1.0
@@ -187,6 +181,14 @@ def _constraint_matrix(blocks: list, cols: np.ndarray, n_all: int, s: np.ndarray
             hi[start:stop] = r.hi
         start = stop
     return c, lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _write_dense_rows(c, start, a, cols, s):  # pragma: no cover - compiled
+    """Rows ``start...`` of ``c`` get ``a[:, cols] s`` (the active columns, scaled)."""
+    for r in range(a.shape[0]):
+        for k in range(cols.shape[0]):
+            c[start + r, k] = a[r, cols[k]] * s[k]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -200,6 +202,29 @@ def _write_joint_rows(c, start, basis, joints, column, s):  # pragma: no cover -
             k = column[first + b]
             if k >= 0:
                 c[start + r, k] = basis[r, b] * s[k]
+
+
+@numba.njit(cache=True, nogil=True)
+def _step_data(h, g, upper, lower, grad, cols, s, box, price, tau_max, lo, hi, damped):  # pragma: no cover
+    """In place: the gradient ``g = (s grad[cols], price)``; when ``damped``, ``H``'s
+    first ``n`` diagonal entries times ``1 + lam`` with ``lam = max_i |g_i| / (H_ii box_i)
+    - 1`` (at least 0) and the box doubled; ``lower``/``upper`` = the box (``0 <= tau <=
+    tau_max``), then the rows' bounds (clipped to +-1e30, DAQP's infinity)."""
+    n = cols.shape[0]
+    lam = 0.0
+    for i in range(n):
+        g[i] = s[i] * grad[cols[i]]
+        if damped:
+            lam = max(lam, abs(g[i]) / (h[i, i] * box[i]) - 1.0)
+    g[n] = price
+    widen = 2.0 if damped else 1.0
+    for i in range(n):
+        if damped:
+            h[i, i] *= 1.0 + lam
+        upper[i], lower[i] = widen * box[i], -widen * box[i]
+    upper[n], lower[n] = tau_max, 0.0
+    for r in range(lo.shape[0]):
+        upper[n + 1 + r], lower[n + 1 + r] = min(hi[r], 1e30), max(lo[r], -1e30)
 
 
 @numba.njit(cache=True, nogil=True)
