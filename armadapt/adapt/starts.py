@@ -27,6 +27,7 @@ best-ranked is kept.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,13 +66,14 @@ def detours(prob: DeformationProblem, ev: Evaluation, n_joints: int = 3) -> list
     basis = prob.promp.basis
     shape = np.exp(-(((basis.centers - z) / BUMP) ** 2)) * prob.active[: prob.n_basis]
     shape /= max(float(basis(z) @ shape), 1e-9)  # the joint moves by the amplitude at z
-    order = np.argsort(-np.abs(grad))[:n_joints]
+    pull = grad.tolist()
+    strongest = max(abs(g) for g in pull)
     out = []
-    for i in order:
-        if abs(grad[i]) < 0.1 * np.max(np.abs(grad)):
+    for i in np.argsort(-np.abs(grad))[:n_joints].tolist():
+        if abs(pull[i]) < 0.1 * strongest:
             break
         for label, side, amount in (("near", 1.0, need), ("around", -1.0, around)):
-            amplitude = side * np.sign(grad[i]) * np.clip(amount / abs(grad[i]), LEAST, MOST)
+            amplitude = side * math.copysign(min(max(amount / abs(pull[i]), LEAST), MOST), pull[i])
             w = ev.weights.copy()
             w[i * prob.n_basis:(i + 1) * prob.n_basis] += amplitude * shape
             out.append((f"detour {prob.promp.joint_names[i]} {label}", w))
@@ -126,9 +128,12 @@ def ranked(prob: DeformationProblem, ev: Evaluation, options: list[tuple[str, np
     objective = ((e @ prob.d_matrix) * e).sum(axis=1)
     order = np.lexsort((objective, np.round(score, 3)))
     live = weights[:, prob.active]
-    same = (np.abs(live[:, None, :] - live[None, :, :]).max(axis=2) <= SAME_START).tolist()  # (C, C)
-    kept: list[int] = []
-    for k in order.tolist():  # a start that is the same plan as a better-ranked one adds nothing
-        if not any(same[k][o] for o in kept):
-            kept.append(k)
+    same = np.abs(live[:, None, :] - live[None, :, :]).max(axis=2) <= SAME_START  # (C, C)
+    np.fill_diagonal(same, False)
+    kept = order.tolist()
+    if same.any():  # a start that is the same plan as a better-ranked one adds nothing
+        kept = []
+        for k in order.tolist():
+            if not same[k, kept].any():
+                kept.append(k)
     return [Start(options[k][0], weights[k], float(score[k]), float(objective[k])) for k in kept]
