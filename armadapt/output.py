@@ -22,8 +22,10 @@ command can, it *follows* the target: the target plus an error brought to rest b
 second Ruckig within what the target leaves of the limits
 (:meth:`JerkLimitedOutput._follow`), every step checked against the limits and the
 controller's finite differences (its own and the next cycle's, whatever that does), the
-error carried over plan hand-overs (:meth:`JerkLimitedOutput.rebase`); anything else is
-Ruckig's.
+error carried over plan hand-overs (:meth:`JerkLimitedOutput.rebase`). Where that sum
+would need more jerk than the limits give (a target whose acceleration steps, as where
+the phase ends a braking), the command is the cubic nearest to it within them, checked
+the same way; anything else is Ruckig's.
 
 Every command is checked before it leaves (the last line of defence): finite, inside
 the position limits, with velocity and acceleration inside theirs; anything corrected is
@@ -123,6 +125,7 @@ class JerkLimitedOutput:
                 self.a_max, self.j_max, 1e-3, self.nq)
         _error_bounds(self._state, self._state, self._band, self._err_bounds, self.nq)
         _cubic_residual(self._state, self._state, 1e-3, self.nq)
+        _nearest_cubic(self._state, self._state, self.j_max, 1e-3, self.nq)
 
     def reset(self, q, qd=None, qdd=None) -> None:
         """Start from the state ``(q, qd, qdd)`` (default at rest)."""
@@ -231,10 +234,16 @@ class JerkLimitedOutput:
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             return None
         state = target + np.array(out.new_position + out.new_velocity + out.new_acceleration)
-        if not _within(state, self._state, self._history, self._target_lo, self._target_hi, self.v_max, self.a_max,
-                       self.j_max, dt, n):
-            return None
-        return state
+        if _within(state, self._state, self._history, self._target_lo, self._target_hi, self.v_max, self.a_max,
+                   self.j_max, dt, n):
+            return state
+        # the sum asks for more jerk than the limits give (a target whose acceleration
+        # steps, as where the phase ends a braking): the cubic nearest to it within them
+        nearest = _nearest_cubic(state, self._state, self.j_max, dt, n)
+        if _within(nearest, self._state, self._history, self._target_lo, self._target_hi, self.v_max, self.a_max,
+                   self.j_max, dt, n):
+            return nearest
+        return None
 
     def brake(self, dt: float) -> Output:
         """Move ``dt`` s of coming to rest as fast as the limits allow."""
@@ -387,6 +396,24 @@ def _error_bounds(offset, target, band, out, n):  # pragma: no cover - compiled
                 return False
             out[2 * k, i], out[2 * k + 1, i] = min(-b - t, e), max(b - t, e)
     return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_cubic(state, before, j_max, dt, n):  # pragma: no cover - compiled
+    """The state reached from ``before`` over ``dt`` with one constant jerk per joint,
+    the mean of the three jerks that reaching ``state`` (3 n,) implies (of its position,
+    velocity and acceleration; see :func:`_within`), clipped to ``j_max``."""
+    out = np.empty(3 * n)
+    for i in range(n):
+        q0, v0, a0 = before[i], before[n + i], before[2 * n + i]
+        by_q = 6.0 * (state[i] - q0 - v0 * dt - 0.5 * a0 * dt * dt) / (dt * dt * dt)
+        by_v = 2.0 * (state[n + i] - v0 - a0 * dt) / (dt * dt)
+        by_a = (state[2 * n + i] - a0) / dt
+        j = min(max((by_q + by_v + by_a) / 3.0, -j_max[i]), j_max[i])
+        out[i] = q0 + v0 * dt + 0.5 * a0 * dt * dt + j * dt * dt * dt / 6.0
+        out[n + i] = v0 + a0 * dt + 0.5 * j * dt * dt
+        out[2 * n + i] = a0 + j * dt
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

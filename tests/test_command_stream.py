@@ -465,3 +465,35 @@ def test_the_error_bounds_keep_the_followed_sum_inside_the_band(n, seed):
         assert np.all(t + lo >= np.minimum(-b, t + e) - 1e-12) and np.all(t + hi <= np.maximum(b, t + e) + 1e-12)
         inside = np.abs(t + e) <= b
         assert np.allclose(np.where(inside, t + lo, -b), -b) and np.allclose(np.where(inside, t + hi, b), b)
+
+
+@pytest.mark.parametrize("rate", [100.0, 1000.0])
+def test_a_target_whose_acceleration_steps_is_followed_within_the_jerk_limits(rate):
+    """A UR5 (jerk limit 160 rad/s^3) behind a target that cruises, brakes at 40 % of
+    the acceleration limits and stops braking at once, twice (a phase whose braking
+    ends: the target's acceleration ``q' r'`` steps; no step of a cubic within the jerk
+    limit follows it). The command stays within 5 mrad of the target (the error comes
+    back with half the jerk limit: 4.1 mrad at 1 kHz, 0.75 mrad at 100 Hz) and keeps
+    every limit as the controller checks them: where following would break the jerk
+    limit it takes the cubic nearest to following, not the plain Ruckig, which aimed at
+    where the target was (12.7 mrad behind here at 100 Hz; 0.17 rad behind a UR5's plan
+    in hybrid mode)."""
+    robot = aa.Robot.load("ur5")
+    dt = 1.0 / rate
+    v0 = 0.5 * robot.velocity_limit
+    brake = -0.4 * robot.acceleration_limit
+
+    def acceleration(t):
+        return brake if (0.3 <= t < 0.6) or (1.0 <= t < 1.2) else np.zeros(robot.nq)
+
+    out = JerkLimitedOutput(robot, robot.home)
+    q, v = robot.home.copy(), v0.copy()
+    out.reset(q, v, np.zeros(robot.nq))
+    cmds, gaps = [], []
+    for k in range(1, int(1.6 * rate) + 1):
+        a = acceleration((k - 1) * dt)
+        q, v = q + v * dt + 0.5 * a * dt * dt, v + a * dt  # exact: piecewise constant acceleration
+        cmds.append(out.track(dt, q, v, acceleration(k * dt)))
+        gaps.append(float(np.abs(cmds[-1].q - q).max()))
+    assert max(gaps) <= 5e-3, max(gaps)
+    assert_stream_ok(robot, cmds, dt)
