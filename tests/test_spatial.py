@@ -103,6 +103,23 @@ def test_an_elbow_only_sphere_is_cleared_in_the_default_budget(robots, arm):
     _assert_safe(mesh, promp, d, case.phase, rate, case.prediction)
 
 
+def test_starts_the_ranking_calls_alike_are_tried_far_apart(panda, panda_mesh):
+    """A case of the obstacle bench (a sphere on the Panda's hand path, 8 demonstrations):
+    the starts the ranking puts first are demonstrations it ranks within 2 cm of each
+    other, and the first two stall in one place (the SQP taking them in rank order
+    called it "infeasible"), where others clear it in a few iterations. After a stalled
+    run the next start is the one farthest from where the runs ended: cleared, safe at
+    every one of 300 phases on the mesh model."""
+    from pathlib import Path
+
+    promp = aa.ProMP.load(Path(__file__).parent / "data" / "panda_stalling_demos.json")
+    centre = [-0.006796144551877112, 0.5120708770027768, 0.7007014341077752]
+    pred = aa.Prediction.static(centre, 0.05555558055502725, 0.0, promp.duration + 1.0, 0.05)
+    rate = 1.0 / promp.duration
+    d = SpatialDeformer(panda, promp, **MODELLED).solve(0.0, promp.mu_w, pred, rate)
+    _assert_safe(panda_mesh, promp, d, 0.0, rate, pred)
+
+
 def test_particle_cloud_crossing_over_time(panda, panda_mesh, promp, free):
     rate = 1.0 / promp.duration
     path = crossing_scenes(promp, panda, 3, seed=5)[1]

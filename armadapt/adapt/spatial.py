@@ -26,11 +26,15 @@ One replan:
    the plan back as far as the linearised margin allows.
 3. An unsafe one: candidate starts (:mod:`armadapt.adapt.starts`: the executed and
    previous plans, the taught motion, the demonstrations, detours of the joints that
-   move the blocked link), ranked cheaply; the SQP runs from the best, then the next,
-   until one converges safe or the budget is spent, or two of them have stalled on the
-   same obstruction (in the same or the next window, the same body of the arm or the
-   same part of the person, about as deep): the person is where no start leads around.
-   The best plan found wins.
+   move the blocked link), ranked cheaply; the SQP runs from the best, then from the
+   start farthest from every plan a run has ended on, of those ranked within the margin
+   of the best left (the ranking's estimate is coarse, and starts it ranks alike often
+   stall in one place: on the obstacle bench, two demonstrations stalled where three
+   lower-ranked ones cleared in one iteration; 115 of 118 cases cleared, against 112
+   taking them in rank order), until one converges safe or the budget is spent, or two
+   of them have stalled on the same obstruction (in the same or the next window, the
+   same body of the arm or the same part of the person, about as deep): the person is
+   where no start leads around. The best plan found wins.
 
 Outcomes (``Deformation.status``): ``"clear"`` (the given weights keep the margin and are
 already optimal: returned unchanged), ``"deformed"`` (new weights: around the person, or
@@ -269,13 +273,16 @@ class SpatialDeformer:
         # the arm is inside the margin now: no plan is safe; the best start only clears
         # what it can of the rest of the path
         tries = 1 if given.inside_now else max(self.restarts, 1)
-        for start in starts[:tries]:
+        left, ended = list(starts), []  # the starts not tried; the plans the runs ended on
+        while left and runs < tries:
+            start = left.pop(_farthest(prob, left, ended) if ended else 0)
             if runs and not clock.has_time(2.0):
                 break
             first = given if start.name == "given" else prob.evaluate(start.weights, jacobian=True)
             clock.charge("evaluate")
             run = self._sqp(prob, first, clock)
             runs += 1
+            ended.append(run.best.weights)
             iterations += run.iterations
             stalled &= run.stalled
             if _better(run.best, best):
@@ -428,6 +435,18 @@ def _better(a: Evaluation, b: Evaluation) -> bool:
     if a.violation < b.violation - 1e-9:
         return True
     return a.violation <= b.violation + 1e-9 and a.objective < b.objective
+
+
+def _farthest(prob: DeformationProblem, left: list, ended: list) -> int:
+    """Index in ``left`` of the start to try next: of those ranked within the margin of
+    the best left (the ranking's estimate is coarse: one bounding ball per forecast
+    step), the one farthest from every plan a run has ended on (its largest weight
+    difference to the nearest of them)."""
+    band = [k for k, s in enumerate(left) if s.score <= left[0].score + prob.margin]
+    live = prob.active
+    ends = np.array(ended)[:, live]
+    gap = [float(np.abs(ends - left[k].weights[live]).max(axis=1).min()) for k in band]
+    return band[int(np.argmax(gap))]
 
 
 def _stuck_at(prob: DeformationProblem, ev: Evaluation) -> tuple[int, int, int, float]:
