@@ -273,7 +273,8 @@ class SpatialDeformer:
         # the arm is inside the margin now: no plan is safe; the best start only clears
         # what it can of the rest of the path
         tries = 1 if given.inside_now else max(self.restarts, 1)
-        left, ended = list(starts), []  # the starts not tried; the plans the runs ended on
+        left = list(starts)  # the starts not tried
+        ended: list[np.ndarray] = []  # the plans the runs ended on
         while left and runs < tries:
             start = left.pop(_farthest(prob, left, ended) if ended else 0)
             if runs and not clock.has_time(2.0):
