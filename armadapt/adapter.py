@@ -65,7 +65,7 @@ import ruckig
 from . import checks
 from .adapt.path import span
 from .adapt.ssm import MinHold, SpeedSeparationMonitor
-from .basis import joint_state_at
+from .basis import joint_state_at, positions_at
 from .errors import ArmadaptError, InputError
 from .human.kalman import HandFilter
 from .obstacle import ObstacleSet
@@ -119,6 +119,7 @@ LOOKAHEAD, LOOKAHEAD_SAMPLES = 0.3, 6
 # arm is where), over all eight 4.3 s against 2.1 s at 0.95 (2.4 s before the cap and
 # the output's bounds that the target leaves)
 CURVATURE_SHARE = 0.95
+_END = np.ones(1)  # the phase at a motion's end, as the plan's positions are asked for it
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
 
@@ -317,7 +318,7 @@ class Adapter:
         self.robot.capsule_clearance.approach(now[0][0], now[0][1], np.zeros((1, 3)), np.zeros(1))
         # the rest of the path against a person who stopped (the resume check; its first
         # call loaded two kernels inside a step: 11 ms)
-        rest = promp.trajectory(self.weights, span(0.5, 16))
+        rest = self._plan_positions(span(0.5, 16))
         self.robot.capsule_clearance.separation(rest, np.full((1, 3), 1e3), np.full(1, 0.05))
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
         warm.update(0.0, np.zeros(3))
@@ -468,13 +469,12 @@ class Adapter:
                 self.done = True
                 return
             nxt = 0
-        q_end = self.motions[self.motion].trajectory(self.weights, [1.0])[0]
-        self._begin(nxt, q_end)
+        self._begin(nxt, self._plan_positions(_END)[0])
 
     def _finish_motion(self, t: float) -> None:
         self.phase, self.completed = 1.0, self.completed + 1
         self.rate = self.rate_dot = 0.0
-        end = self.motions[self.motion].trajectory(self.weights, [1.0])[0]
+        end = self._plan_positions(_END)[0]
         tool = float(np.linalg.norm(self.robot.tool_position(end) - self.robot.tool_position(self.goal)))
         self.arrivals.append(Arrival(self.motion, t, float(np.abs(end - self.goal).max()), tool))
         log.info("t=%.2f s: motion %d finished, %.1f mm from its taught end at the tool", t, self.motion, 1e3 * tool)
@@ -630,7 +630,7 @@ class Adapter:
         person = self._person_spheres()
         key = (id(person), self.phase, id(self.weights))
         if self._rest_clearance is None or self._rest_clearance[0] != key:
-            q = self.motions[self.motion].trajectory(self.weights, span(self.phase, samples))
+            q = self._plan_positions(span(self.phase, samples))
             clearance = self.robot.capsule_clearance.separation(q, person[0], person[1])
             self._rest_clearance = (key, clearance, person, self.weights)  # keeps the keys' objects alive
         return self._rest_clearance[1]
@@ -674,24 +674,40 @@ class Adapter:
         return self._person
 
     def _plan_now(self) -> _PlanNow:
-        """The plan at the current phase (computed once per cycle, in one compiled call)."""
+        """The plan at the current phase and rate, in one compiled call: computed where
+        the phase moves (or the rate, the plan or the motion changes), so the state a cycle
+        commands serves the next cycle's decisions too."""
         now = self._now
-        if (now is None or now.time != self.time or now.motion != self.motion or now.phase != self.phase
-                or now.weights is not self.weights):
+        if (now is None or now.phase != self.phase or now.rate != self.rate or now.weights is not self.weights
+                or now.motion != self.motion):
             promp = self.motions[self.motion]
-            now = self._now = _PlanNow(self._t, self.motion, self.phase, self.weights)
+            now = self._now = _PlanNow(self.motion, self.phase, self.rate, self.weights)
             now.state, caps = _plan_state(self.weights, promp.n_joints, promp.basis.centers,
                                           float(promp.basis.width), self.phase, self.rate, self._v_lim,
                                           self._a_lim, self._j_lim, self._displacement)
             now.v_cap, now.a_z, now.j_z, now.path_speed = caps
         return now
 
+    def _plan_positions(self, phases: np.ndarray) -> np.ndarray:
+        """Joint positions (rad), (len(phases), nq), of the current plan at ``phases``
+        (a float array), in one compiled call: the control cycle's few phases of its plan
+        (``ProMP.trajectory`` validates its inputs and multiplies through BLAS: 20 us for
+        16 phases in a tight loop, 76-129 us in a 100 Hz loop)."""
+        promp = self.motions[self.motion]
+        out = np.empty((len(phases), promp.n_joints))
+        positions_at(self.weights.reshape(promp.n_joints, promp.n_basis), promp.basis.centers,
+                     float(promp.basis.width), phases, out)
+        return out
+
     def _separation_now(self) -> float:
         """Distance (m) from the arm to the person now, with the closest pair's approach
-        (m per unit phase), sphere and normal, computed once per cycle."""
+        (m per unit phase), sphere and normal, computed once per plan state and
+        motion-capture frame."""
         now = self._plan_now()
-        if now.separation is None:
-            centres, radii, _ = self._person_spheres()
+        person = self._person_spheres()
+        if now.separation is None or now.person is not person:
+            now.person = person
+            centres, radii, _ = person
             now.separation, now.approach, now.sphere, now.normal = self.robot.capsule_clearance.approach(
                 now.state[0], now.state[1], centres, radii)
         return now.separation
@@ -763,8 +779,7 @@ class Adapter:
 
     def _emit(self, dt: float, word: Word, reasons: Reason) -> Command:
         if word in (Word.DWELL, Word.DONE):
-            promp = self.motions[self.motion]
-            q_end = promp.trajectory(self.weights, [1.0])[0]
+            q_end = self._plan_positions(_END)[0]
             out = self.output.track(dt, q_end, np.zeros(self.robot.nq), np.zeros(self.robot.nq)) if dt > 0 \
                 else self.output.hold()
         else:
@@ -778,14 +793,15 @@ class Adapter:
 
 
 class _PlanNow:
-    """The plan at one cycle: ``state`` (3, D) = q, dq/dz, d2q/dz2; the caps the joint
+    """The plan at one phase and rate: ``state`` (3, D) = q, dq/dz, d2q/dz2; the caps the joint
     limits put on the phase (``v_cap`` 1/s, ``a_z`` 1/s^2, ``j_z`` 1/s^3); ``path_speed``
     (m per unit phase, the fastest point of the arm); on first use, the separation to the
     person (m), how fast the closest point approaches it (m per unit phase), which of the
-    person's spheres it is and the unit normal toward it."""
+    person's spheres it is and the unit normal toward it, for the person's spheres
+    ``person`` (those of one motion-capture frame)."""
 
-    __slots__ = ("time", "motion", "phase", "weights", "state", "v_cap", "a_z", "j_z", "path_speed",
-                 "separation", "approach", "sphere", "normal")
+    __slots__ = ("motion", "phase", "rate", "weights", "state", "v_cap", "a_z", "j_z", "path_speed",
+                 "separation", "approach", "sphere", "normal", "person")
     state: np.ndarray
     v_cap: float
     a_z: float
@@ -795,10 +811,11 @@ class _PlanNow:
     approach: float
     sphere: int
     normal: np.ndarray
+    person: tuple[np.ndarray, np.ndarray, np.ndarray] | None
 
-    def __init__(self, time: float, motion: int, phase: float, weights: np.ndarray):
-        self.time, self.motion, self.phase, self.weights = time, motion, phase, weights
-        self.separation = None
+    def __init__(self, motion: int, phase: float, rate: float, weights: np.ndarray):
+        self.motion, self.phase, self.rate, self.weights = motion, phase, rate, weights
+        self.separation, self.person = None, None
 
 
 @numba.njit(cache=True, nogil=True)

@@ -226,6 +226,21 @@ def joint_state_at(wm, centers, h, z, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
+def positions_at(wm, centers, h, z, out):  # pragma: no cover - compiled
+    """``out[t] = wm @ phi(z[t])``: joint positions (rad) of the weights (D, N) at the
+    phases ``z`` (T,), in loops (no BLAS call and no validation: a control cycle's
+    evaluation of a few phases of its plan)."""
+    phi = np.empty((z.shape[0], centers.shape[0]))
+    _rbf_kernel(z, centers, h, 0, phi)
+    for t in range(z.shape[0]):
+        for i in range(wm.shape[0]):
+            acc = 0.0
+            for n in range(wm.shape[1]):
+                acc += wm[i, n] * phi[t, n]
+            out[t, i] = acc
+
+
+@numba.njit(cache=True, nogil=True)
 def row_outer(phi, out):  # pragma: no cover - compiled
     """``out[t, n * N + m] = phi[t, n] * phi[t, m]`` (row-wise outer products)."""
     n = phi.shape[1]

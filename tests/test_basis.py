@@ -51,3 +51,17 @@ def test_row_outer_products():
     out = np.empty((5, 16))
     row_outer(phi, out)
     assert np.array_equal(out.reshape(5, 4, 4), phi[:, :, None] * phi[:, None, :])
+
+
+def test_compiled_positions_match_the_numpy_reference():
+    """The control cycle's positions of a plan at a few phases, ``wm @ phi(z)`` in loops,
+    against the reference basis and a BLAS product."""
+    from armadapt.basis import positions_at
+
+    rng = np.random.default_rng(4)
+    basis = RBFBasis.uniform(9)
+    wm = rng.normal(size=(7, 9))
+    z = np.concatenate([rng.random(13), [0.0, 1.0]])
+    out = np.empty((len(z), 7))
+    positions_at(wm, basis.centers, float(basis.width), z, out)
+    assert np.allclose(out, basis.reference(z, 0) @ wm.T, rtol=1e-13, atol=1e-12)
