@@ -651,7 +651,7 @@ class Adapter:
         now = self._plan_now()
         self._separation_now()
         centres, radii, share = self._person_spheres()
-        human = -float(self.predictor.filter.velocity @ now.normal) * share[now.sphere]
+        human = -self.predictor.filter.velocity_along(now.normal) * float(share[now.sphere])
         if self.ssm is None or now.separation is None:
             return math.inf
         # an arm at rest moves again only once the person is SSM_RESUME beyond what stopped
@@ -783,8 +783,9 @@ class Adapter:
             out = self.output.track(dt, q_end, np.zeros(self.robot.nq), np.zeros(self.robot.nq)) if dt > 0 \
                 else self.output.hold()
         else:
-            q, dq, ddq = self._plan_now().state  # the target moves with the phase: q' r, q'' r^2 + q' r'
-            out = self.output.track(dt, q, dq, ddq, self.rate, self.rate_dot) if dt > 0 else self.output.hold()
+            # the target moves with the phase: q' r, q'' r^2 + q' r'
+            out = self.output.track_plan(dt, self._plan_now().state, self.rate, self.rate_dot) if dt > 0 \
+                else self.output.hold()
             word = self._word(word)
         if out.corrected:
             reasons |= Reason.LIMITED

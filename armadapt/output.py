@@ -101,6 +101,8 @@ class JerkLimitedOutput:
         self._err_out = ruckig.OutputParameter(self.nq)
         self._err_inp.max_jerk = (robot.jerk_limit * ERROR_SHARE * headroom).tolist()
         self._err_bounds = np.empty((4, self.nq))
+        self._offset = np.empty(3 * self.nq)  # the command's offset from last cycle's target
+        self._residual = np.empty(self.nq)  # of the last followed step (see _step)
         self._err_inp.synchronization = ruckig.Synchronization.No
         zero = [0.0] * self.nq
         self._err_inp.target_position, self._err_inp.target_velocity = zero, zero
@@ -121,11 +123,9 @@ class JerkLimitedOutput:
         # load the compiled per-cycle kernels now, not in the first control cycle
         _target_state(self.q, self.qd, self.qdd, 1.0, 0.0, self._target_lo, self._target_hi, np.empty(3 * self.nq))
         _bounded(self._state.copy(), self._limit_lo, self._limit_hi)
-        _within(self._state.copy(), self._state, self._history, self._target_lo, self._target_hi, self.v_max,
-                self.a_max, self.j_max, 1e-3, self.nq)
-        _error_bounds(self._state, self._state, self._band, self._err_bounds, self.nq)
-        _cubic_residual(self._state, self._state, 1e-3, self.nq)
-        _nearest_cubic(self._state, self._state, self.j_max, 1e-3, self.nq)
+        _error_start(self._state, self._state, self._state, self._band, self._offset, self._err_bounds, self.nq)
+        _accept_followed(self._state.copy(), self._state, self._state, self._history, self._target_lo,
+                         self._target_hi, self.v_max, self.a_max, self.j_max, 1e-3, self.nq, self._residual)
 
     def reset(self, q, qd=None, qdd=None) -> None:
         """Start from the state ``(q, qd, qdd)`` (default at rest)."""
@@ -161,9 +161,18 @@ class JerkLimitedOutput:
         With ``rate`` and ``rate_dot`` the target is a path's state at a moving phase:
         ``qd`` and ``qdd`` are then ``dq/dz`` and ``d2q/dz2``, and the target velocity and
         acceleration ``q' r`` and ``q'' r^2 + q' r'`` (formed in the same compiled call)."""
+        return self._track(dt, kernel_vector(q), kernel_vector(qd), kernel_vector(qdd), float(rate), float(rate_dot))
+
+    def track_plan(self, dt: float, state: np.ndarray, rate: float, rate_dot: float) -> Output:
+        """:meth:`track` of a path's state ``state`` (3, nq) = ``q, dq/dz, d2q/dz2``, a
+        float C array as the adapter's compiled plan evaluation makes it (the control
+        cycle's call: no conversion of its rows)."""
+        return self._track(dt, state[0], state[1], state[2], float(rate), float(rate_dot))
+
+    def _track(self, dt: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, rate: float,
+               rate_dot: float) -> Output:
         target = np.empty(3 * self.nq)
-        q, qd, qdd = kernel_vector(q), kernel_vector(qd), kernel_vector(qdd)
-        clipped = _target_state(q, qd, qdd, float(rate), float(rate_dot), self._target_lo, self._target_hi, target)
+        clipped = _target_state(q, qd, qdd, rate, rate_dot, self._target_lo, self._target_hi, target)
         if clipped < 0:
             self._last_target = None
             cmd = self.brake(dt)
@@ -174,7 +183,7 @@ class JerkLimitedOutput:
         self._last_target = target if clipped == 0 else None
         if followed is not None:
             self.following += 1
-            self._after_follow = (_cubic_residual(followed, self._state, dt, self.nq), 0)
+            self._after_follow = (self._residual, 0)  # filled by _accept_followed
             cmd = self._checked(followed)
             self._set(followed)
             return cmd
@@ -217,9 +226,8 @@ class JerkLimitedOutput:
         if self._last_target is None:
             return None
         n = self.nq
-        offset = self._state - self._last_target
-        bounds = self._err_bounds
-        if not _error_bounds(offset, target, self._band, bounds, n):
+        offset, bounds = self._offset, self._err_bounds
+        if not _error_start(self._state, self._last_target, target, self._band, offset, bounds, n):
             return None  # the target beyond the band
         err = offset.tolist()
         inp, out = self._err_inp, self._err_out
@@ -233,16 +241,10 @@ class JerkLimitedOutput:
             return None
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             return None
-        state = target + np.array(out.new_position + out.new_velocity + out.new_acceleration)
-        if _within(state, self._state, self._history, self._target_lo, self._target_hi, self.v_max, self.a_max,
-                   self.j_max, dt, n):
+        state = np.array(out.new_position + out.new_velocity + out.new_acceleration)  # the error, then the sum
+        if _accept_followed(state, target, self._state, self._history, self._target_lo, self._target_hi, self.v_max,
+                            self.a_max, self.j_max, dt, n, self._residual):
             return state
-        # the sum asks for more jerk than the limits give (a target whose acceleration
-        # steps, as where the phase ends a braking): the cubic nearest to it within them
-        nearest = _nearest_cubic(state, self._state, self.j_max, dt, n)
-        if _within(nearest, self._state, self._history, self._target_lo, self._target_hi, self.v_max, self.a_max,
-                   self.j_max, dt, n):
-            return nearest
         return None
 
     def brake(self, dt: float) -> Output:
@@ -395,6 +397,35 @@ def _error_bounds(offset, target, band, out, n):  # pragma: no cover - compiled
             if abs(t) >= b:
                 return False
             out[2 * k, i], out[2 * k + 1, i] = min(-b - t, e), max(b - t, e)
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _error_start(state, last_target, target, band, offset, bounds, n):  # pragma: no cover - compiled
+    """``offset`` (3 n,) = ``state - last_target``, the command's offset from last cycle's
+    target, and ``bounds`` from it as :func:`_error_bounds` (whose answer this is)."""
+    for i in range(3 * n):
+        offset[i] = state[i] - last_target[i]
+    return _error_bounds(offset, target, band, bounds, n)
+
+
+@numba.njit(cache=True, nogil=True)
+def _accept_followed(error, target, before, history, lo, hi, v_max, a_max, j_max, dt, n,
+                     residual):  # pragma: no cover - compiled
+    """The followed step from ``before``: ``error`` (3 n,) becomes ``target + error`` in
+    place if that is :func:`_within` the limits, else the cubic nearest to it
+    (:func:`_nearest_cubic`: the sum asks for more jerk than the limits give, as where a
+    target's acceleration steps at the end of a braking) if that is; ``residual`` (n,)
+    is then the step's :func:`_cubic_residual`. False (and ``residual`` untouched) where
+    neither is within."""
+    for i in range(3 * n):
+        error[i] += target[i]
+    if not _within(error, before, history, lo, hi, v_max, a_max, j_max, dt, n):
+        nearest = _nearest_cubic(error, before, j_max, dt, n)
+        if not _within(nearest, before, history, lo, hi, v_max, a_max, j_max, dt, n):
+            return False
+        error[:] = nearest
+    residual[:] = _cubic_residual(error, before, dt, n)
     return True
 
 

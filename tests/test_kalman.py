@@ -97,3 +97,16 @@ def test_the_compiled_cycle_is_filterpys_predict_and_update():
             ref.update(z.reshape(3, 1))
         assert cv_step(x, P, dt, q, r**2, z, 1e9, measure) == measure
         assert np.allclose(x, ref.x, rtol=0, atol=1e-12) and np.allclose(P, ref.P, rtol=0, atol=1e-14)
+
+
+def test_the_velocity_along_a_direction_is_the_velocity_s_component():
+    """The control cycle's approach speed of the hand, against ``velocity @ direction``."""
+    t, pos, vel, obs = min_jerk_reach(seed=2)
+    f = HandFilter()
+    rng = np.random.default_rng(5)
+    for k in range(len(t)):
+        f.update(t[k], obs[k])
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        assert f.velocity_along(direction) == pytest.approx(float(f.velocity @ direction), abs=1e-14)
+    assert abs(f.velocity_along(f.velocity / np.linalg.norm(f.velocity))) == pytest.approx(f.speed, rel=1e-12)

@@ -66,6 +66,12 @@ class HandFilter:
     def velocity(self) -> np.ndarray:
         return self.kf.x[3:, 0].copy()
 
+    def velocity_along(self, direction) -> float:
+        """The filtered hand velocity's component (m/s) along ``direction`` (3,) (a
+        control cycle's: three products, no array made)."""
+        x = self.kf.x
+        return float(x[3, 0] * direction[0] + x[4, 0] * direction[1] + x[5, 0] * direction[2])
+
     @property
     def speed(self) -> float:
         """``v_h``: the filtered hand speed (m/s)."""
