@@ -56,7 +56,7 @@ import logging
 import math
 import time as _time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numba
 import numpy as np
@@ -119,6 +119,7 @@ LOOKAHEAD, LOOKAHEAD_SAMPLES = 0.3, 6
 # arm is where), over all eight 4.3 s against 2.1 s at 0.95 (2.4 s before the cap and
 # the output's bounds that the target leaves)
 CURVATURE_SHARE = 0.95
+REST_CHECK_ROUNDING = 1e-9  # m: the separation's rounding, kept out of the resume check's reuse
 _END = np.ones(1)  # the phase at a motion's end, as the plan's positions are asked for it
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
@@ -305,7 +306,7 @@ class Adapter:
         self._now: _PlanNow | None = None
         self._closed = False
         self._person: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._rest_clearance: tuple | None = None
+        self._rest_clearance: _RestClearance | None = None
         self._ssm_hold = MinHold(SSM_HOLD)
         self._warm_up()
 
@@ -621,19 +622,30 @@ class Adapter:
             return False
         if self._t - self._stopped_since < self.patience or not filt.initialized or filt.speed > 0.15:
             return False
-        self._going_on = self._rest_of_path_clearance() > 2.0 * self.margin
+        self._going_on = self._rest_of_path_clear(2.0 * self.margin)
         return self._going_on
 
-    def _rest_of_path_clearance(self, samples: int = 16) -> float:
-        """Smallest distance (m) from the rest of the plan (``samples`` phases up to its
-        end) to the person held where they are now (once per frame and plan)."""
-        person = self._person_spheres()
-        key = (id(person), self.phase, id(self.weights))
-        if self._rest_clearance is None or self._rest_clearance[0] != key:
-            q = self._plan_positions(span(self.phase, samples))
-            clearance = self.robot.capsule_clearance.separation(q, person[0], person[1])
-            self._rest_clearance = (key, clearance, person, self.weights)  # keeps the keys' objects alive
-        return self._rest_clearance[1]
+    def _rest_of_path_clear(self, threshold: float, samples: int = 16) -> bool:
+        """Whether the rest of the plan (``samples`` phases up to its end) is farther than
+        ``threshold`` (m) from the person held where they are now.
+
+        The distance is computed again only where the answer could have changed: for the
+        same plan and phase, a person whose spheres each moved by at most ``s`` (centre
+        shift plus radius change, m) changes it by at most ``s``. (Computed at every
+        motion-capture frame while the arm waited, it was up to 84 us of a 100 Hz cycle,
+        for a hand that moves at most 1.5 mm a frame.)"""
+        centres, radii, _ = self._person_spheres()
+        last = self._rest_clearance
+        if (last is not None and last.phase == self.phase and last.weights is self.weights
+                and last.centres.shape == centres.shape):
+            shift = float(np.max(np.sqrt(np.sum((centres - last.centres) ** 2, axis=1)) + np.abs(radii - last.radii)))
+            shift += REST_CHECK_ROUNDING
+            if last.clearance - shift > threshold or last.clearance + shift <= threshold:
+                return last.clearance > threshold
+        q = self._plan_positions(span(self.phase, samples))
+        clearance = self.robot.capsule_clearance.separation(q, centres, radii)
+        self._rest_clearance = _RestClearance(self.phase, self.weights, centres, radii, clearance)
+        return clearance > threshold
 
     def _ssm_cap(self) -> float:
         """The speed-and-separation cap on the phase rate, by approach speeds along the
@@ -791,6 +803,17 @@ class Adapter:
             reasons |= Reason.LIMITED
         return Command(out.q, out.qd, out.qdd, float(self.phase), Status(word, reasons), self.motion,
                        float(self.rate))
+
+
+class _RestClearance(NamedTuple):
+    """The rest of a plan's distance (m) to the person's spheres (centres (n, 3), radii
+    (n,)) it was computed against, at ``phase`` of the plan ``weights``."""
+
+    phase: float
+    weights: np.ndarray
+    centres: np.ndarray
+    radii: np.ndarray
+    clearance: float
 
 
 class _PlanNow:

@@ -207,3 +207,40 @@ def test_a_rate_hovering_below_nominal_says_slowing_once(panda, motions):
         words.append(adapter._word(Word.DEFORMED))
     changes = [b for a, b in zip(words, words[1:], strict=False) if a is not b]
     assert changes == [Word.SLOWING, Word.DEFORMED], changes
+
+
+def test_the_resume_check_reuses_its_distance_only_where_the_answer_stays(panda, motions):
+    """The rest of the path against a slowly moving person: the answer is the dense
+    one's at every frame (the distance from ``samples`` plan phases to the spheres,
+    against the threshold), while the distance is computed again only at some frames."""
+    from armadapt.adapt.path import span
+
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "none")
+    adapter.time, adapter.phase = 1.0, 0.4
+    promp = motions[adapter.motion]
+    rest = promp.trajectory(adapter.weights, span(0.4, 16))
+    tool = panda.tool_position(promp.mean([0.6])[0])
+    computed = []
+    separation = panda.capsule_clearance.separation
+
+    def counted(*args):
+        computed.append(1)
+        return separation(*args)
+
+    panda.capsule_clearance.separation = counted
+    try:
+        rng = np.random.default_rng(7)
+        away = np.array([1.0, 0.0, 0.0])  # the path's clearance grows from 0.03 to 0.45 m
+        answers, frames = [], 0
+        for height in np.concatenate([np.linspace(0.1, 0.55, 300), np.linspace(0.55, 0.1, 300)]):
+            centres = (tool + height * away + rng.normal(0.0, 3e-4, 3))[None] + np.array([[0, 0, 0], [0.1, 0, 0.1]])
+            radii = np.array([0.0, 0.06]) + rng.uniform(0.0, 1e-3, 2)
+            adapter._person = (centres, radii, np.ones(2))
+            answers.append((adapter._rest_of_path_clear(0.2), separation(rest, centres, radii) > 0.2))
+            frames += 1
+    finally:
+        del panda.capsule_clearance.separation
+    got, dense = zip(*answers, strict=True)
+    assert got == dense
+    assert True in dense and False in dense  # the answer changed on the way
+    assert len(computed) < frames / 2
