@@ -544,8 +544,7 @@ class Adapter:
             self.plan_status = result.status or self.plan_status
             self.plan_taught = result.taught
             # the phase has not moved yet this cycle: the new plan where last cycle's target was
-            q, dq, ddq = self._plan_now().state
-            self.output.rebase(q, dq, ddq, self.rate, self.rate_dot)
+            self.output.rebase_plan(self._plan_now().state, self.rate, self.rate_dot)
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"
         if result.schedule is not None:

@@ -53,6 +53,7 @@ ERROR_SHARE = 0.5
 # share of the jerk limit the jerk differences two cycles after a followed step keep
 # (JerkLimitedOutput._step; at the limit itself the bound is reached to 3e-13)
 AFTER_FOLLOW_JERK = 0.99
+_BEYOND_BAND, _ON_TARGET, _OFF_TARGET = 0, 1, 2  # what _error_start finds
 FOLLOW_BAND = 0.94  # of each velocity and acceleration limit a followed error brings the command back to
 # Tracking (position interface), each joint on its own time-optimal course: synchronised,
 # every joint waited for the slowest one's arrival and fell behind its own target (in
@@ -199,9 +200,15 @@ class JerkLimitedOutput:
         the new plan's state where last cycle's target was (its phase, rate and rate
         change), so that the command's offset from the target carries over the hand-over
         and no step of the new plan reaches the command."""
+        self._rebase(kernel_vector(q), kernel_vector(qd), kernel_vector(qdd), float(rate), float(rate_dot))
+
+    def rebase_plan(self, state: np.ndarray, rate: float, rate_dot: float) -> None:
+        """:meth:`rebase` to a path's state ``state`` (3, nq), as :meth:`track_plan` takes it."""
+        self._rebase(state[0], state[1], state[2], float(rate), float(rate_dot))
+
+    def _rebase(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, rate: float, rate_dot: float) -> None:
         target = np.empty(3 * self.nq)
-        ok = _target_state(kernel_vector(q), kernel_vector(qd), kernel_vector(qdd), float(rate), float(rate_dot),
-                           self._target_lo, self._target_hi, target) >= 0
+        ok = _target_state(q, qd, qdd, rate, rate_dot, self._target_lo, self._target_hi, target) >= 0
         self._last_target = target if ok else None
 
     def _follow(self, dt: float, target: np.ndarray) -> np.ndarray | None:
@@ -227,8 +234,25 @@ class JerkLimitedOutput:
             return None
         n = self.nq
         offset, bounds = self._offset, self._err_bounds
-        if not _error_start(self._state, self._last_target, target, self._band, offset, bounds, n):
-            return None  # the target beyond the band
+        start = _error_start(self._state, self._last_target, target, self._band, offset, bounds, n)
+        if start == _BEYOND_BAND:
+            return None
+        if start == _ON_TARGET:  # an error at rest at zero stays there: Ruckig would answer zeros
+            self._err_otg.reset()  # (and compute afresh next time, as after a call with zeros)
+            state = np.zeros(3 * n)
+        else:
+            state = self._error_step(dt, offset, bounds)
+            if state is None:
+                return None
+        if _accept_followed(state, target, self._state, self._history, self._target_lo, self._target_hi, self.v_max,
+                            self.a_max, self.j_max, dt, n, self._residual):
+            return state
+        return None
+
+    def _error_step(self, dt: float, offset: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
+        """The error (3 nq,) ``dt`` after ``offset``, brought toward rest at zero within
+        ``bounds`` by the error's Ruckig; None where it has no answer."""
+        n = self.nq
         err = offset.tolist()
         inp, out = self._err_inp, self._err_out
         v_lo, v_hi, a_lo, a_hi = bounds.tolist()
@@ -241,11 +265,7 @@ class JerkLimitedOutput:
             return None
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             return None
-        state = np.array(out.new_position + out.new_velocity + out.new_acceleration)  # the error, then the sum
-        if _accept_followed(state, target, self._state, self._history, self._target_lo, self._target_hi, self.v_max,
-                            self.a_max, self.j_max, dt, n, self._residual):
-            return state
-        return None
+        return np.array(out.new_position + out.new_velocity + out.new_acceleration)
 
     def brake(self, dt: float) -> Output:
         """Move ``dt`` s of coming to rest as fast as the limits allow."""
@@ -403,10 +423,15 @@ def _error_bounds(offset, target, band, out, n):  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True)
 def _error_start(state, last_target, target, band, offset, bounds, n):  # pragma: no cover - compiled
     """``offset`` (3 n,) = ``state - last_target``, the command's offset from last cycle's
-    target, and ``bounds`` from it as :func:`_error_bounds` (whose answer this is)."""
+    target, and ``bounds`` from it as :func:`_error_bounds`: ``_BEYOND_BAND`` where that
+    says no, else ``_ON_TARGET`` where the offset is zero, else ``_OFF_TARGET``."""
+    zero = True
     for i in range(3 * n):
         offset[i] = state[i] - last_target[i]
-    return _error_bounds(offset, target, band, bounds, n)
+        zero = zero and offset[i] == 0.0
+    if not _error_bounds(offset, target, band, bounds, n):
+        return _BEYOND_BAND
+    return _ON_TARGET if zero else _OFF_TARGET
 
 
 @numba.njit(cache=True, nogil=True)
