@@ -720,7 +720,7 @@ class Adapter:
             now.person = person
             centres, radii, _ = person
             now.separation, now.approach, now.sphere, now.normal = self.robot.capsule_clearance.approach(
-                now.state[0], now.state[1], centres, radii)
+                now.state[0], now.state[1], centres, radii, copy=False)  # the plan's rows, the person's own arrays
         return now.separation
 
     def _velocity_cap(self) -> float:

@@ -234,23 +234,25 @@ class CapsuleClearance:
                                      np.ascontiguousarray(point, dtype=float), rots, origins))
 
     def approach(self, q: np.ndarray, dq: np.ndarray, centres: np.ndarray, radii: np.ndarray,
-                 step: float = 1e-4) -> tuple[float, float, int, np.ndarray]:
+                 step: float = 1e-4, *, copy: bool = True) -> tuple[float, float, int, np.ndarray]:
         """The closest pair between the arm at ``q`` and spheres (n, 3) of ``radii`` (n,):
         ``(distance in m, how fast the arm's closest point moves toward that sphere's
         centre per unit of dq (m per unit), the sphere's index, the unit normal from the
         arm to it)``. The speed is the witness point's velocity ``J_p dq`` along the normal,
         from the same material point placed at ``q + step dq`` (a control loop's fast
-        path: no validation; finite float arrays)."""
+        path: no validation; finite float arrays). ``copy=False``: the caller's arrays are
+        already float, C-contiguous and writable (``q``, ``dq`` (nq,), ``centres`` (n, 3),
+        ``radii`` (n,)), and are passed as they are."""
         ch = self.chain
         rots = np.empty((ch.n_joints, 3, 3))
         origins = np.empty((ch.n_joints, 3))
         normal = np.empty(3)
-        # fresh writable copies (a few numbers): numba compiles read-only arrays as another
-        # type, and a compile or cache load in the control cycle is what must not happen
-        out = _approach(np.array(q, dtype=float), np.array(dq, dtype=float), float(step),
-                        ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index, self.prim_a, self.prim_b,
-                        self.prim_r, self.prim_joint, np.array(centres, dtype=float, order="C"),
-                        np.array(radii, dtype=float), rots, origins, normal)
+        if copy:  # fresh writable copies (a few numbers): numba compiles read-only arrays as
+            # another type, and a compile or cache load in the control cycle must not happen
+            q, dq = np.array(q, dtype=float), np.array(dq, dtype=float)
+            centres, radii = np.array(centres, dtype=float, order="C"), np.array(radii, dtype=float)
+        out = _approach(q, dq, float(step), ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index, self.prim_a,
+                        self.prim_b, self.prim_r, self.prim_joint, centres, radii, rots, origins, normal)
         return float(out[0]), float(out[1]), int(out[2]), normal
 
     def separation(self, q: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> float:
