@@ -255,7 +255,8 @@ class Adapter:
         self.threaded, self.block_on_handover = bool(threaded), bool(block_on_handover)
         self.replan_times: list[float] = []
         self._last_prediction: Prediction | None = None
-        self.arrivals: list[Arrival] = []
+        self._finished: list[tuple[int, float, np.ndarray, np.ndarray]] = []  # (motion, t, end, taught end)
+        self._arrivals: list[Arrival] = []
         self.completed = 0
         self._worker: ProcessWorker | InlineWorker | None = None
         self.obstacles = tuple(ObstacleSet(obstacles).obstacles)  # checked here, before a worker starts
@@ -321,6 +322,8 @@ class Adapter:
         # call loaded two kernels inside a step: 11 ms)
         rest = self._plan_positions(span(0.5, 16))
         self.robot.capsule_clearance.separation(rest, np.full((1, 3), 1e3), np.full(1, 0.05))
+        promp.pass_through(0.0, rest[-1], np.zeros(promp.n_joints))  # a motion joined to where the last ended
+        checks.all_finite(self.weights)  # a plan handed over
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
         warm.update(0.0, np.zeros(3))
         warm.update(0.01, np.zeros(3))
@@ -452,7 +455,7 @@ class Adapter:
         promp = self.motions[index]
         self.motion, self.phase = index, 0.0
         self.weights = promp.mu_w.copy() if q is None else promp.pass_through(0.0, q, np.zeros(promp.n_joints))
-        self.goal = promp.trajectory(self.weights, [1.0])[0]  # the taught end, from where this motion starts
+        self.goal = self._plan_positions(_END)[0]  # the taught end, from where this motion starts
         self.rate, self.rate_dot = 0.0, 0.0  # demonstrations start at rest; the phase speeds up within the limits
         self.schedule = None
         self._epoch += 1
@@ -476,10 +479,28 @@ class Adapter:
         self.phase, self.completed = 1.0, self.completed + 1
         self.rate = self.rate_dot = 0.0
         end = self._plan_positions(_END)[0]
-        tool = float(np.linalg.norm(self.robot.tool_position(end) - self.robot.tool_position(self.goal)))
-        self.arrivals.append(Arrival(self.motion, t, float(np.abs(end - self.goal).max()), tool))
-        log.info("t=%.2f s: motion %d finished, %.1f mm from its taught end at the tool", t, self.motion, 1e3 * tool)
+        self._finished.append((self.motion, t, end, self.goal))
+        # the target stops at the end: the command's offset from it carries over, as at a
+        # plan's hand-over, and is brought to rest by the follower (a target whose velocity
+        # steps is not followed, and the plain Ruckig's first solve of it, in a code path
+        # the cycle seldom runs, was 0.1 ms of the cycle)
+        rest = np.zeros(self.robot.nq)
+        self.output.rebase(end, rest, rest)
+        if log.isEnabledFor(logging.INFO):
+            log.info("t=%.2f s: motion %d finished, %.1f mm from its taught end at the tool", t, self.motion,
+                     1e3 * self.arrivals[-1].tool_error)
         self.dwell_until = t + self.dwells[self.motion]
+
+    @property
+    def arrivals(self) -> list[Arrival]:
+        """Every finished motion (:class:`Arrival`), in order. Their tool errors are
+        measured here, on access (forward kinematics at a motion's end was 0.2 ms of its
+        control cycle)."""
+        while len(self._arrivals) < len(self._finished):
+            motion, t, end, goal = self._finished[len(self._arrivals)]
+            tool = float(np.linalg.norm(self.robot.tool_position(end) - self.robot.tool_position(goal)))
+            self._arrivals.append(Arrival(motion, t, float(np.abs(end - goal).max()), tool))
+        return self._arrivals
 
     def _nominal(self) -> float:
         return self._rates[self.motion]
@@ -539,8 +560,9 @@ class Adapter:
         self.replan_times.append(result.seconds)
         if result.motion != self.motion:
             return
-        if result.weights is not None and math.isfinite(float(np.sum(result.weights))):  # NaN, inf or absurd: refused
-            self.weights = kernel_vector(result.weights)  # a decoded plan is already the adapter's own copy
+        weights = None if result.weights is None else kernel_vector(result.weights)  # a decoded plan: its own
+        if weights is not None and checks.all_finite(weights):  # NaN or inf: refused
+            self.weights = weights
             self.plan_status = result.status or self.plan_status
             self.plan_taught = result.taught
             # the phase has not moved yet this cycle: the new plan where last cycle's target was

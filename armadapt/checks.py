@@ -18,11 +18,24 @@ import math
 import numbers
 from dataclasses import dataclass
 
+import numba
+
 from .errors import InputError
 
 DISTANCE_MAX = 100.0  # m
 TIME_MAX = 86_400.0  # s
 COUNT_MAX = 1_000_000
+
+
+@numba.njit(cache=True, nogil=True)
+def all_finite(x) -> bool:  # pragma: no cover - compiled
+    """Whether every element of the float vector ``x`` is finite (the control cycle's
+    check: ``np.sum`` or ``np.isfinite`` go through numpy's dispatch, 27 us in a 1 kHz
+    loop whose caches had not seen them for 50 ms)."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
 
 
 def _where(name: str, owner: str) -> str:

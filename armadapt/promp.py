@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NoReturn
 
+import numba
 import numpy as np
 from scipy import linalg
 from scipy.linalg import lapack
@@ -37,6 +38,46 @@ from .errors import InputError, PrompFileError
 
 FORMAT_NAME = "armadapt.promp"
 FORMAT_VERSION = 1
+
+
+def _joint_vector(value, d: int, name: str) -> np.ndarray:
+    """``value`` as a fresh (d,) float array of finite numbers, or a clear error."""
+    arr = np.array(value, dtype=float).reshape(-1)
+    if arr.shape != (d,) or not checks.all_finite(arr):
+        raise InputError(f"{name} must be {d} finite numbers, got {np.shape(value)}")
+    return arr
+
+
+@numba.njit(cache=True, nogil=True)
+def _pass_through(mu, var, phi0, phi1, q, dq, with_velocity, d, n, out):  # pragma: no cover - compiled
+    """:meth:`ProMP.pass_through` joint by joint into ``out`` (d n,): with ``a = phi(z)``,
+    ``b = phi'(z)`` and ``V`` joint j's block of ``diag(Sigma_w)``, ``w_j = mu_j + V (a l0 +
+    b l1)`` where ``[[a'Va, a'Vb], [a'Vb, b'Vb]] [l0, l1] = [q_j - a'mu_j, dq_j - b'mu_j]``
+    (without ``dq``: ``l0 = (q_j - a'mu_j) / a'Va``, ``l1 = 0``). False where a system is
+    singular."""
+    for j in range(d):
+        s = j * n
+        gaa = gab = gbb = ea = eb = 0.0
+        for i in range(n):
+            v, a, b = var[s + i], phi0[i], phi1[i]
+            gaa += v * a * a
+            gab += v * a * b
+            gbb += v * b * b
+            ea += a * mu[s + i]
+            eb += b * mu[s + i]
+        r0, r1 = q[j] - ea, dq[j] - eb
+        if with_velocity:
+            det = gaa * gbb - gab * gab
+            if not det > 1e-12 * gaa * gbb:
+                return False
+            l0, l1 = (gbb * r0 - gab * r1) / det, (gaa * r1 - gab * r0) / det
+        else:
+            if not gaa > 0.0:
+                return False
+            l0, l1 = r0 / gaa, 0.0
+        for i in range(n):
+            out[s + i] = mu[s + i] + var[s + i] * (phi0[i] * l0 + phi1[i] * l1)
+    return True
 
 
 def _cholesky(matrix: np.ndarray, what: str) -> np.ndarray:
@@ -313,27 +354,20 @@ class ProMP:
         over the whole motion): this is how a motion is joined to where the last one
         ended.
         """
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.shape != (self.n_joints,) or not np.all(np.isfinite(q)):
-            raise InputError(f"q must be {self.n_joints} finite numbers, got {np.shape(q)}")
         d, n = self.n_joints, self.n_basis
-        rows: list[np.ndarray] = []
-        wanted: list[float] = []
-        for k, value in ((0, q), (1, dq)):
-            if value is None:
-                continue
-            value = np.asarray(value, dtype=float).reshape(-1)
-            phi = self.basis(float(z), k)
-            for j in range(d):
-                row = np.zeros(d * n)
-                row[j * n:(j + 1) * n] = phi
-                rows.append(row)
-                wanted.append(float(value[j]))
-        e, target = np.array(rows), np.array(wanted)
-        var = np.diag(self.sigma_w)
-        gram = (e * var) @ e.T
-        lam = np.linalg.solve(gram, target - e @ self.mu_w)
-        return self.mu_w + var * (e.T @ lam)
+        q = _joint_vector(q, d, "q")
+        with_velocity = dq is not None
+        dq = _joint_vector(dq, d, "dq") if with_velocity else np.zeros(d)
+        phi0, phi1, _ = self.basis.with_derivatives([float(z)])
+        out = np.empty(d * n)
+        # E D^-1 E^T is block-diagonal by joint (each row acts on one joint's weights), so
+        # the solve is one 2x2 (or 1x1) system per joint, in one compiled call: a motion
+        # change in the control cycle took 0.3 ms through dense matrices and LAPACK
+        if not _pass_through(np.array(self.mu_w, dtype=float), np.array(np.diag(self.sigma_w), dtype=float),
+                             phi0[0], phi1[0], q, dq, with_velocity, d, n, out):
+            raise InputError(f"the basis at phase {z} cannot be conditioned on a position and velocity "
+                             "(its value and derivative are parallel there)")
+        return out
 
     def _via_cov(self, cov, n_via: int) -> np.ndarray:
         d = self.n_joints

@@ -119,6 +119,32 @@ def test_conditioning_matches_closed_form(promp3, with_cov):
     assert np.all(np.linalg.eigvalsh(cond.sigma_w) > 0)
 
 
+@pytest.mark.parametrize("z", [0.0, 0.37, 1.0])
+@pytest.mark.parametrize("with_velocity", [False, True])
+def test_pass_through_is_the_dense_closed_form(promp3, z, with_velocity):
+    """The compiled joint-by-joint solve against ``mu + D E^T (E D E^T)^-1 (e - E mu)``
+    with the dense rows and LAPACK, and the motion does pass through the point."""
+    rng = np.random.default_rng(11)
+    d = promp3.n_joints
+    q = promp3.mean([z])[0] + 0.3 * rng.standard_normal(d)
+    dq = rng.standard_normal(d) if with_velocity else None
+    w = promp3.pass_through(z, q, dq)
+    rows = [np.kron(np.eye(d), promp3.basis.reference(np.array([z]), 0))]
+    wanted = [q]
+    if with_velocity:
+        rows.append(np.kron(np.eye(d), promp3.basis.reference(np.array([z]), 1)))
+        wanted.append(dq)
+    e, target = np.vstack(rows), np.concatenate(wanted)
+    var = np.diag(promp3.sigma_w)
+    dense = promp3.mu_w + var * (e.T @ np.linalg.solve((e * var) @ e.T, target - e @ promp3.mu_w))
+    assert np.allclose(w, dense, rtol=1e-9, atol=1e-12)
+    assert np.allclose(promp3.trajectory(w, [z])[0], q, atol=1e-9)
+    if with_velocity:
+        assert np.allclose(promp3.trajectory(w, [z], derivative=1)[0], dq, atol=1e-8)
+    with pytest.raises(InputError, match="dq"):
+        promp3.pass_through(z, q, np.full(d, np.nan))
+
+
 def test_condition_single_via_point_scalar_phase(promp3):
     q = promp3.mean(0.5)[0] + 0.1
     cond = promp3.condition(0.5, q)
