@@ -68,15 +68,23 @@ class _Reader:
 
     def __init__(self, payload, tag: float):
         self.data = np.frombuffer(payload, dtype=np.float64).copy()
-        self.values = self.data.tolist()  # the scalars as Python floats: one conversion, not one each
-        if not self.values or self.values[0] != tag:
+        if not len(self.data) or self.data.item(0) != tag:
             raise ArmadaptError(f"a mailbox message is not what was expected (tag {tag})")
         self.at = 1
 
     def num(self) -> float:
-        value = self.values[self.at]
+        value = self.data.item(self.at)  # a Python float
         self.at += 1
         return value
+
+    def nums(self, count: int) -> list[float]:
+        """The next ``count`` numbers as Python floats, in one conversion (the arrays in
+        between are not converted: a result's rate table is 512 numbers)."""
+        values = self.data[self.at:self.at + count].tolist()
+        if len(values) != count:
+            raise ArmadaptError("a mailbox message ended early")
+        self.at += count
+        return values
 
     def int(self) -> int:
         return int(self.num())
@@ -136,7 +144,7 @@ def encode_request(req: ReplanRequest) -> bytes:
 
 def decode_request(payload) -> ReplanRequest:
     r = _Reader(payload, REQUEST)
-    head = [r.num() for _ in range(11)]
+    head = r.nums(11)
     weights, goal = r.arr(), r.arr()
     state = None if r.num() < 0 else _forecast_state(r)
     return ReplanRequest(int(head[0]), int(head[1]), int(head[2]), head[3], head[4], head[5], head[6], weights, goal,
@@ -144,8 +152,7 @@ def decode_request(payload) -> ReplanRequest:
 
 
 def _forecast_state(r: _Reader) -> ForecastState:
-    t0, radius, resting, elapsed, omega, accel_std, dwell_sigma, spread, arrive, substeps = (r.num()
-                                                                                           for _ in range(10))
+    t0, radius, resting, elapsed, omega, accel_std, dwell_sigma, spread, arrive, substeps = r.nums(10)
     p0, v0 = r.arr(), r.arr()
     goals = r.arr((-1, 3))
     k = len(goals)
@@ -185,17 +192,17 @@ def encode_result(res: ReplanResult) -> bytes:
 
 def decode_result(payload) -> ReplanResult:
     r = _Reader(payload, RESULT)
-    request_id, motion, status, clearance, seconds, taught = (r.num() for _ in range(6))
+    request_id, motion, status, clearance, seconds, taught = r.nums(6)
     weights = r.arr()
     kind = r.num()
     schedule = None
     if kind >= 0:
-        rate, max_rate, word, z_stop, blocked = r.num(), r.num(), r.num(), r.num(), r.num()
+        rate, max_rate, word, z_stop, blocked = r.nums(5)
         profile = None
         if kind == 1.0:
-            profile = Deceleration(*(r.num() for _ in _DECELERATION))
+            profile = Deceleration(*r.nums(len(_DECELERATION)))
         elif kind == 2.0:
-            profile = Acceleration(*(r.num() for _ in _ACCELERATION))
+            profile = Acceleration(*r.nums(len(_ACCELERATION)))
         zs, rs = r.arr(), r.arr()
         schedule = RateSchedule(profile, None if zs is None else (zs, rs), rate, max_rate,
                                 _word(word, SCHEDULE_STATUSES), _back(z_stop), blocked > 0.0)
