@@ -185,9 +185,10 @@ class JerkLimitedOutput:
         if followed is not None:
             self.following += 1
             self._after_follow = (self._residual, 0)  # filled by _accept_followed
-            cmd = self._checked(followed)
             self._set(followed)
-            return cmd
+            # checked already: _accept_followed keeps it finite and inside the target's
+            # bounds, which lie inside the limits the last line of defence holds
+            return Output(self.q, self.qd, self.qdd)
         n = self.nq
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Position

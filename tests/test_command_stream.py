@@ -112,6 +112,17 @@ def test_the_last_line_of_defence_never_lets_nan_out(panda):
     assert bad.corrected and np.all(np.isfinite(bad.q)) and np.allclose(bad.q, panda.home)
 
 
+@pytest.mark.parametrize("headroom", [0.5, 0.98, 1.0])
+def test_a_followed_command_is_inside_the_limits_the_last_line_of_defence_holds(robots, headroom):
+    """A followed step leaves without the last line of defence's clip, because it was
+    checked against the target's bounds: those must lie inside the limits, every joint
+    of every shipped arm, at any headroom."""
+    for robot in robots.values():
+        out = JerkLimitedOutput(robot, robot.home, headroom)
+        assert np.all(out._target_lo >= out._limit_lo) and np.all(out._target_hi <= out._limit_hi)
+        assert np.all(out._target_lo < out._target_hi)
+
+
 def _parked(robot, promp, mode, seconds=6.0, rate=100.0):
     """A hand parked on the path of the motion's middle: status changes over the run."""
     hand = robot.tool_position(promp.mean([0.5])[0]) + [0.0, 0.0, -0.05]
