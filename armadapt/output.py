@@ -29,7 +29,8 @@ the same way; anything else is Ruckig's.
 
 Every command is checked before it leaves (the last line of defence): finite, inside
 the position limits, with velocity and acceleration inside theirs; anything corrected is
-reported (``corrected``).
+reported (``corrected``). A followed command is checked by the follow itself, against
+the target's bounds, which lie inside those limits.
 """
 
 from __future__ import annotations

@@ -42,7 +42,10 @@ FORMAT_VERSION = 1
 
 def _joint_vector(value, d: int, name: str) -> np.ndarray:
     """``value`` as a fresh (d,) float array of finite numbers, or a clear error."""
-    arr = np.array(value, dtype=float).reshape(-1)
+    try:
+        arr = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be {d} finite numbers, got {value!r}") from None
     if arr.shape != (d,) or not checks.all_finite(arr):
         raise InputError(f"{name} must be {d} finite numbers, got {np.shape(value)}")
     return arr
@@ -355,10 +358,16 @@ class ProMP:
         ended.
         """
         d, n = self.n_joints, self.n_basis
+        try:
+            z = float(z)
+        except (TypeError, ValueError):
+            raise InputError(f"the phase must be a number, got {z!r}") from None
+        if not math.isfinite(z):
+            raise InputError(f"the phase must be finite, got {z}")
         q = _joint_vector(q, d, "q")
         with_velocity = dq is not None
         dq = _joint_vector(dq, d, "dq") if with_velocity else np.zeros(d)
-        phi0, phi1, _ = self.basis.with_derivatives([float(z)])
+        phi0, phi1, _ = self.basis.with_derivatives([z])
         out = np.empty(d * n)
         # E D^-1 E^T is block-diagonal by joint (each row acts on one joint's weights), so
         # the solve is one 2x2 (or 1x1) system per joint, in one compiled call: a motion

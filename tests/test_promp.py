@@ -143,6 +143,10 @@ def test_pass_through_is_the_dense_closed_form(promp3, z, with_velocity):
         assert np.allclose(promp3.trajectory(w, [z], derivative=1)[0], dq, atol=1e-8)
     with pytest.raises(InputError, match="dq"):
         promp3.pass_through(z, q, np.full(d, np.nan))
+    with pytest.raises(InputError, match="q must be 3"):
+        promp3.pass_through(z, ["a", "b", "c"])
+    with pytest.raises(InputError, match="phase"):
+        promp3.pass_through(np.nan, q)
 
 
 def test_condition_single_via_point_scalar_phase(promp3):
