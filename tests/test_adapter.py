@@ -244,3 +244,35 @@ def test_the_resume_check_reuses_its_distance_only_where_the_answer_stays(panda,
     assert got == dense
     assert True in dense and False in dense  # the answer changed on the way
     assert len(computed) < frames / 2
+
+
+def test_arrivals_are_measured_on_access_and_the_command_rests_at_each_end(panda, motions):
+    """A motion's end is bookkept without forward kinematics in the control cycle: the
+    arrivals read afterwards hold what an eager measurement gives (the plan's end
+    against the taught one, joint-wise and at the tool), and the command, whose offset
+    from the stopping target is brought to rest by the follower, comes to rest exactly
+    at the plan's end within the dwell."""
+    from armadapt.status import Word
+
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "none", dwell=0.4)
+    expected, last_dwell = [], {}
+    before = None
+    for k in range(int(7.0 / DT)):
+        t = (k + 1) * DT
+        goal, motion = adapter.goal.copy(), adapter.motion
+        cmd = adapter.step(t, [2.0, 2.0, 2.0])
+        if before is not None and before.phase < 1.0 <= cmd.phase:
+            end = motions[motion].trajectory(adapter.weights, [1.0])[0]
+            tool = float(np.linalg.norm(panda.tool_position(end) - panda.tool_position(goal)))
+            expected.append((motion, t, float(np.abs(end - goal).max()), tool, end))
+        if cmd.status.word is Word.DWELL:
+            last_dwell[len(expected)] = cmd
+        before = cmd
+    assert len(expected) >= 2 and len(adapter._arrivals) == 0  # nothing measured in the cycles
+    got = adapter.arrivals
+    assert [(a.motion, a.time) for a in got] == [(m, t) for m, t, *_ in expected]
+    for a, (_, _, joint, tool, _) in zip(got, expected, strict=True):
+        assert a.joint_error == pytest.approx(joint, abs=1e-12) and a.tool_error == pytest.approx(tool, abs=1e-12)
+    for n, (*_, end) in enumerate(expected, start=1):
+        rest = last_dwell[n]
+        assert np.allclose(rest.q, end, atol=1e-9) and np.abs(rest.qd).max() < 1e-9
