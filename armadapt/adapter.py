@@ -256,6 +256,7 @@ class Adapter:
         self.replan_times: list[float] = []
         self._last_prediction: Prediction | None = None
         self._finished: list[tuple[int, float, np.ndarray, np.ndarray]] = []  # (motion, t, end, taught end)
+        self._rest_state = np.zeros((3, robot.nq))  # the finished motion's end at rest (see _finish_motion)
         self._arrivals: list[Arrival] = []
         self.completed = 0
         self._worker: ProcessWorker | InlineWorker | None = None
@@ -473,19 +474,20 @@ class Adapter:
                 self.done = True
                 return
             nxt = 0
-        self._begin(nxt, self._plan_positions(_END)[0])
+        self._begin(nxt, self._rest_state[0])
 
     def _finish_motion(self, t: float) -> None:
         self.phase, self.completed = 1.0, self.completed + 1
         self.rate = self.rate_dot = 0.0
-        end = self._plan_positions(_END)[0]
-        self._finished.append((self.motion, t, end, self.goal))
+        # the plan's end at rest: the target of the dwell, and where the next motion starts
+        self._rest_state = np.zeros((3, self.robot.nq))
+        self._rest_state[0] = self._plan_positions(_END)[0]
+        self._finished.append((self.motion, t, self._rest_state[0], self.goal))
         # the target stops at the end: the command's offset from it carries over, as at a
         # plan's hand-over, and is brought to rest by the follower (a target whose velocity
         # steps is not followed, and the plain Ruckig's first solve of it, in a code path
         # the cycle seldom runs, was 0.1 ms of the cycle)
-        rest = np.zeros(self.robot.nq)
-        self.output.rebase(end, rest, rest)
+        self.output.rebase_plan(self._rest_state, 1.0, 0.0)
         if log.isEnabledFor(logging.INFO):
             log.info("t=%.2f s: motion %d finished, %.1f mm from its taught end at the tool", t, self.motion,
                      1e3 * self.arrivals[-1].tool_error)
@@ -725,7 +727,7 @@ class Adapter:
         """Joint positions (rad), (len(phases), nq), of the current plan at ``phases``
         (a float array), in one compiled call: the control cycle's few phases of its plan
         (``ProMP.trajectory`` validates its inputs and multiplies through BLAS: 20 us for
-        16 phases in a tight loop, 76-129 us in a 100 Hz loop)."""
+        16 phases in a tight loop)."""
         promp = self.motions[self.motion]
         out = np.empty((len(phases), promp.n_joints))
         positions_at(self.weights.reshape(promp.n_joints, promp.n_basis), promp.basis.centers,
@@ -811,10 +813,8 @@ class Adapter:
         return word
 
     def _emit(self, dt: float, word: Word, reasons: Reason) -> Command:
-        if word in (Word.DWELL, Word.DONE):
-            q_end = self._plan_positions(_END)[0]
-            out = self.output.track(dt, q_end, np.zeros(self.robot.nq), np.zeros(self.robot.nq)) if dt > 0 \
-                else self.output.hold()
+        if word in (Word.DWELL, Word.DONE):  # at rest at the plan's end (set when the motion finished)
+            out = self.output.track_plan(dt, self._rest_state, 1.0, 0.0) if dt > 0 else self.output.hold()
         else:
             # the target moves with the phase: q' r, q'' r^2 + q' r'
             out = self.output.track_plan(dt, self._plan_now().state, self.rate, self.rate_dot) if dt > 0 \

@@ -30,8 +30,8 @@ COUNT_MAX = 1_000_000
 @numba.njit(cache=True, nogil=True)
 def all_finite(x) -> bool:  # pragma: no cover - compiled
     """Whether every element of the float vector ``x`` is finite (the control cycle's
-    check: ``np.sum`` or ``np.isfinite`` go through numpy's dispatch, 27 us in a 1 kHz
-    loop whose caches had not seen them for 50 ms)."""
+    check: ``np.sum`` of a handed-over plan, through numpy's dispatch, took 27 us in a
+    1 kHz loop whose caches had not seen it for 50 ms)."""
     for i in range(x.shape[0]):
         if not math.isfinite(x[i]):
             return False

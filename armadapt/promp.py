@@ -358,12 +358,7 @@ class ProMP:
         ended.
         """
         d, n = self.n_joints, self.n_basis
-        try:
-            z = float(z)
-        except (TypeError, ValueError):
-            raise InputError(f"the phase must be a number, got {z!r}") from None
-        if not math.isfinite(z):
-            raise InputError(f"the phase must be finite, got {z}")
+        z = checks.number(z, "phase", owner="ProMP.pass_through")
         q = _joint_vector(q, d, "q")
         with_velocity = dq is not None
         dq = _joint_vector(dq, d, "dq") if with_velocity else np.zeros(d)
