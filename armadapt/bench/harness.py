@@ -48,6 +48,43 @@ def measure(fn: Callable[[], object], repeats: int, warmup: int = 3, inner: int 
     return Timing(samples)
 
 
+def cpu_ticks(path: str = "/proc/stat") -> tuple[int, int] | None:
+    """``(stolen, total)`` CPU time of the whole machine since boot, in clock ticks, from
+    the ``cpu`` line of ``path`` (``/proc/stat``: user, nice, system, idle, iowait, irq, softirq,
+    steal; guest time is already counted in user); None where there is no such file or
+    line."""
+    try:
+        with open(path, encoding="ascii") as handle:
+            fields = handle.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 9 or not all(v.isdigit() for v in fields[1:9]):
+        return None
+    ticks = [int(v) for v in fields[1:9]]
+    return ticks[7], sum(ticks)
+
+
+class StealMeter:
+    """The share of the machine's CPU time the hypervisor gave to other guests (steal)
+    while a block ran: ``with StealMeter() as steal: ...`` then ``steal.share`` (0..1, or
+    None where the kernel does not report it). A virtual CPU that is not running cannot
+    meet a deadline, whatever the code does: a timing measured under steal says so."""
+
+    def __init__(self, path: str = "/proc/stat") -> None:
+        self.share: float | None = None
+        self._path = path
+        self._start: tuple[int, int] | None = None
+
+    def __enter__(self) -> StealMeter:
+        self._start = cpu_ticks(self._path)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        end = cpu_ticks(self._path)
+        if self._start is not None and end is not None and end[1] > self._start[1]:
+            self.share = (end[0] - self._start[0]) / (end[1] - self._start[1])
+
+
 def fmt_time(seconds: float) -> str:
     if seconds < 1e-3:
         return f"{seconds * 1e6:.1f} us"

@@ -7,7 +7,8 @@ for its start time, calls ``Adapter.step`` and measures how long the call took. 
 overrun is a step that took longer than the period. As a real control script would,
 the loop freezes the objects made during set-up out of the garbage collector's way
 and turns automatic collection off while it runs (``gc.freeze(); gc.disable()``); the
-same loop with the collector on is measured too.
+same loop with the collector on is measured too. Each row says how much of the machine the
+hypervisor gave to other guests while it ran (steal).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from ..sim.human import SimulatedHuman
 from ..sim.runner import human_params, learn_human
 from ..status import Reason
 from ..worker import pin_to_cpus
-from .harness import Section, Timing, fmt_time
+from .harness import Section, StealMeter, Timing, fmt_time
 
 
 def paced(rate: float, n: int, call, wait: str = "spin", collect: bool = False) -> np.ndarray:
@@ -94,9 +95,10 @@ def _control_loop(rate, seconds, mode, marker_rate, collect, seed, wait, worker_
         def cycle(k: int) -> None:
             seen["reasons"] |= adapter.step(t0 + k * period, hands[k]).status.reasons
 
-        steps = paced(rate, n, cycle, wait, collect)
+        with StealMeter() as steal:
+            steps = paced(rate, n, cycle, wait, collect)
         replans = len(adapter.replan_times)
-    return {"steps": steps, "reasons": seen["reasons"], "replans": replans, "period": period}
+    return {"steps": steps, "reasons": seen["reasons"], "replans": replans, "period": period, "steal": steal.share}
 
 
 def probe_loop(rate: float, seconds: float, probe: str) -> dict:
@@ -116,18 +118,21 @@ def probe_loop(rate: float, seconds: float, probe: str) -> dict:
 
     for k in range(int(0.5 * rate)):
         cycle(k)
-    return {"steps": paced(rate, int(seconds * rate), cycle), "reasons": Reason.NONE, "replans": 0,
-            "period": period}
+    with StealMeter() as steal:
+        steps = paced(rate, int(seconds * rate), cycle)
+    return {"steps": steps, "reasons": Reason.NONE, "replans": 0, "period": period, "steal": steal.share}
 
 
 def _row(sec: Section, label: str, out: dict, target: bool) -> None:
     steps, period = out["steps"], out["period"]
     timing = Timing(steps)
     over = int(np.sum(steps > period))
-    replans = f", {out['replans']} replans taken over" if out["replans"] else ""
+    extra = f", {out['replans']} replans taken over" if out["replans"] else ""
+    if out.get("steal") is not None:
+        extra += f", steal {100 * out['steal']:.0f} %"
     sec.add(f"{label}: step median, p99, p99.9, max",
             f"{fmt_time(timing.median)}, {fmt_time(timing.p99)}, {fmt_time(float(np.percentile(steps, 99.9)))}, "
-            f"{fmt_time(float(steps.max()))} (n={len(steps)}{replans})",
+            f"{fmt_time(float(steps.max()))} (n={len(steps)}{extra})",
             "p99 < 0.3 ms, max < 1 ms" if target else "",
             (timing.p99 < 0.3e-3 and steps.max() < 1e-3) if target else None)
     if out["replans"] or target:
@@ -146,6 +151,9 @@ def run(quick: bool = False) -> Section:
              control_loop(rate, seconds, pinned=True), False)
     _row(sec, "1 kHz, sleeping between cycles", control_loop(1000.0, seconds, wait="sleep"), False)
     _row(sec, "1 kHz, garbage collector on", control_loop(1000.0, seconds, collect=True), False)
+    sec.notes.append("steal: the share of the machine's CPU time (both cores) that the hypervisor gave to other "
+                     "guests while the row ran (/proc/stat); a virtual CPU that is not running misses its deadline "
+                     "whatever the code does, and its caches come back cold")
     probe_seconds = 2.0 if quick else 10.0
     _row(sec, "probe, 1 kHz: an empty call (what the loop itself costs)", probe_loop(1000.0, probe_seconds, "empty"),
          False)
