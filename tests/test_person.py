@@ -126,6 +126,53 @@ def test_the_forecast_carries_the_arm_and_follows_the_shoulder_marker():
     assert np.allclose(saved.seat_shoulder, [1.25, 0.18, 0.30]) and saved.arm == predictor.arm
 
 
+@pytest.mark.parametrize("threaded", [False, True])
+def test_an_arm_marker_that_stops_coming_goes_stale_in_the_control_cycle(panda, threaded):
+    """The person the control cycle keeps clear of follows the shoulder and elbow markers
+    while they come and goes back to the seated shoulder and the model's swivel
+    ``MARKER_STALE`` s after they stop, threaded as inline (threaded, the cycle's own
+    predictor used to keep the last markers for ever: its clock never moved)."""
+    from armadapt.human.predictor import MARKER_STALE
+
+    seat = np.array([1.25, 0.18, 0.30])
+    shoulder, elbow, wrist = np.array([1.05, 0.40, 0.45]), np.array([0.95, 0.25, 0.25]), np.array([0.9, 0.1, 0.12])
+    motions = Scene.load("pick_place").load_motions()
+    with aa.Adapter(panda, motions, aa.HumanPredictor(shoulder=seat), "hybrid", threaded=threaded,
+                    deformer_options={"clock": "modelled"}) as adapter:
+        t, dt = 0.0, 0.01
+        for _ in range(50):
+            t += dt
+            adapter.step(t, wrist, elbow=elbow, shoulder=shoulder)
+        pred = adapter.predictor
+        assert np.allclose(pred.shoulder_now(), shoulder)  # a marker that stays put: its filter is there
+        tracked = pred.spheres_now()
+        for _ in range(int(round(0.5 * MARKER_STALE / dt))):
+            t += dt
+            adapter.step(t, wrist)
+        assert np.allclose(pred.shoulder_now(), shoulder)  # not stale yet
+        for _ in range(int(round(0.6 * MARKER_STALE / dt))):
+            t += dt
+            adapter.step(t, wrist)
+        assert pred.last_time == t
+        assert np.array_equal(pred.shoulder_now(), seat)
+        centres, radii = pred.spheres_now()
+        expected = pred.arm.spheres_one(seat, pred.filter.position, pred.arm.swivel, pred.arm.swivel_std)
+        assert np.array_equal(centres, expected[0]) and np.array_equal(radii, expected[1])
+        assert not np.allclose(centres, tracked[0], atol=0.05)  # the seated arm is not the tracked one
+
+
+def test_observe_arm_alone_moves_the_clock_on_and_checks_its_markers():
+    predictor = aa.HumanPredictor(shoulder=[1.25, 0.18, 0.30])
+    predictor.observe_arm(0.1, [0.9, 0.1, 0.12], elbow=[0.95, 0.25, 0.25], shoulder=[1.05, 0.40, 0.45])
+    assert predictor.last_time == 0.1 and np.allclose(predictor.shoulder_now(), [1.05, 0.40, 0.45])
+    with pytest.raises(ArmadaptError, match="not after"):
+        predictor.observe_arm(0.1, [0.9, 0.1, 0.12])
+    with pytest.raises(ArmadaptError, match="shoulder"):
+        predictor.observe_arm(0.2, [0.9, 0.1, 0.12], shoulder=[1.0, 0.4])
+    predictor.observe_arm(0.2 + 0.6, [0.9, 0.1, 0.12])  # more than MARKER_STALE later
+    assert np.allclose(predictor.shoulder_now(), [1.25, 0.18, 0.30])
+
+
 def test_bad_arm_markers_are_refused(panda):
     predictor = aa.HumanPredictor()
     with pytest.raises(ArmadaptError, match="elbow"):

@@ -135,7 +135,7 @@ class HumanPredictor:
         elbow = None if elbow is None else _check_marker(elbow, "elbow")
         shoulder = None if shoulder is None else _check_marker(shoulder, "shoulder")
         self._last_t = t
-        self.observe_arm(t, p, elbow, shoulder)
+        self._observe_arm(t, p, elbow, shoulder)
         self.n_observations += 1
         prev_time = self.filter.time
         if not self.filter.update(t, p) and not self.filter.initialized:
@@ -162,8 +162,20 @@ class HumanPredictor:
 
     def observe_arm(self, t: float, wrist, elbow=None, shoulder=None) -> None:
         """Keep the shoulder marker (low-pass filtered) and the swivel the elbow marker
-        shows (part of :meth:`observe`; alone, what a control loop whose predictor learns
-        elsewhere calls)."""
+        shows, of the frame at time ``t`` (s, strictly increasing): part of
+        :meth:`observe`; alone, what a control loop whose predictor learns elsewhere calls
+        at every frame. It moves the predictor's clock on, by which a marker that stopped
+        coming goes stale after ``MARKER_STALE`` s (None: no sample of that marker in this
+        frame; NaN: lost)."""
+        t = _check_time(t, self._last_t)
+        if elbow is not None:
+            elbow, wrist = _check_marker(elbow, "elbow"), _check_marker(wrist, "wrist")
+        if shoulder is not None:
+            shoulder = _check_marker(shoulder, "shoulder")
+        self._last_t = t
+        self._observe_arm(t, wrist, elbow, shoulder)
+
+    def _observe_arm(self, t: float, wrist, elbow, shoulder) -> None:
         if shoulder is not None and np.all(np.isfinite(shoulder)):
             if self._shoulder_seen is None or t - self._shoulder_seen[0] > MARKER_STALE:
                 self._shoulder_seen = (t, shoulder.copy())
