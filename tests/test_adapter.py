@@ -116,17 +116,42 @@ def test_a_lost_hand_slows_the_robot_to_a_stop(panda, motions):
     assert more[-1].rate > 0.0  # and goes on when the hand is back
 
 
-def test_threaded_mode_gives_the_same_commands_as_synchronous(panda, motions):
-    hands = _human_stream(4.0, seed=3)
+def _arm_stream(seconds, seed=0):
+    """(wrist, elbow, shoulder) frames of the simulated person: the three markers for the
+    first half, the wrist alone after (elbow and shoulder None: they stopped coming)."""
+    scene = Scene.load("pick_place")
+    human = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=seed)
+    times = DT * np.arange(1, int(seconds / DT) + 1)
+    frames = [human.observe_arm(t) for t in times]
+    half = len(frames) // 2
+    return [(w, e, s) if k < half else (w, None, None) for k, (w, e, s) in enumerate(frames)]
+
+
+@pytest.mark.parametrize("markers", ["wrist", "arm, then wrist"])
+def test_threaded_mode_gives_the_same_commands_as_synchronous(panda, motions, markers):
+    """Also with the elbow and shoulder markers, which stop coming half-way: the control
+    thread's own person model must let them go stale as the inline predictor does."""
+    frames = [(h, None, None) for h in _human_stream(4.0, seed=3)] if markers == "wrist" else _arm_stream(4.0, 3)
+    seat = Scene.load("pick_place").human.shoulder
     options = {"time_budget": 10.0, "max_iterations": 6}  # iteration-bound: deterministic
-    runs = []
+    runs, persons = [], []
     for threaded in (False, True):
         # block for every hand-over however long a cold worker takes (its first solves load
         # the compiled kernels): this test is about equality, not timing
-        adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid", deformer_options=options,
-                             threaded=threaded, block_on_handover=True, handover_timeout=120.0)
-        runs.append(_run(adapter, hands))
+        adapter = aa.Adapter(panda, motions, aa.HumanPredictor(shoulder=seat if markers != "wrist" else None),
+                             "hybrid", deformer_options=options, threaded=threaded, block_on_handover=True,
+                             handover_timeout=120.0)
+        cmds, people = [], []
+        for k, (h, e, s) in enumerate(frames):
+            cmds.append(adapter.step((k + 1) * DT, h, elbow=e, shoulder=s))
+            people.append(adapter.predictor.spheres_now())  # the person the cycle keeps clear of
+        runs.append(cmds)
+        persons.append(people)
         adapter.close()
+    for a, b in zip(*persons, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert np.allclose(a[0], b[0], rtol=0, atol=1e-12) and np.allclose(a[1], b[1], rtol=0, atol=1e-12)
     sync, thread = runs
     assert any(c.status.split(";")[0] != "executing" for c in sync)  # something was adapted
     for a, b in zip(sync, thread, strict=True):  # equal up to floating-point round-off
