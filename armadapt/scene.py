@@ -1,10 +1,11 @@
 """Scene files: a shared workspace, the robot's task and the person's task.
 
 A scene TOML (see ``scenes/pick_place.toml``) places the stations and the robot base,
-names the robot and the ProMP files of its motions (relative to the scene file),
-sets the simulated person's parameters (task, timing, noise, dropouts, how close the
-robot may come to their goal before they wait) and the adapter's. Loading checks
-every field and says which one is wrong, in which file.
+names the robot (a shipped name, or a robot TOML file) and the ProMP files of its
+motions (files relative to the scene file), sets the simulated person's parameters
+(task, timing, noise, dropouts, how close the robot may come to their goal before they
+wait) and the adapter's. Loading checks every field and says which one is wrong, in
+which file.
 """
 
 from __future__ import annotations
@@ -189,7 +190,8 @@ def _parse(path: Path, doc: dict) -> Scene:
         fail(f"unknown key {unknown[0]!r}{did_you_mean(unknown[0], _TOP)} (known: {', '.join(sorted(_TOP))})")
     for key in ("robot", "stations", "robot_motions", "robot_task", "human"):
         if key not in doc:
-            fail(f"missing [{key}]" if key != "robot" else "missing 'robot' (a shipped robot name)")
+            fail(f"missing [{key}]" if key != "robot" else
+                 "missing 'robot' (a shipped robot name or a robot TOML file)")
     stations = {}
     if not isinstance(doc["stations"], dict) or not doc["stations"]:
         fail("[stations] must map names to [x, y, z] positions")
@@ -233,7 +235,12 @@ def _parse(path: Path, doc: dict) -> Scene:
     robot = doc["robot"]
     if not isinstance(robot, str):
         fail("robot must be a shipped robot name (e.g. 'panda') or a robot TOML path")
-    if not robot.endswith(".toml"):
+    if robot.endswith(".toml"):  # a robot file, relative to the scene file as its motions are
+        full = (path.parent / robot).resolve()
+        if not full.exists():
+            fail(f"robot: robot file {robot} not found (looked in {path.parent})")
+        robot = str(full)
+    else:
         shipped = sorted(p.stem for p in data_dir("robots").glob("*.toml"))
         if robot not in shipped:
             fail(f"robot: unknown robot {robot!r}{did_you_mean(robot, shipped)} (shipped robots: "

@@ -88,6 +88,31 @@ def test_missing_and_broken_files(tmp_path):
         Scene.load(bad)
 
 
+def test_a_robot_file_is_found_next_to_its_scene_from_any_folder(tmp_path, monkeypatch):
+    """A robot TOML named by a scene is relative to the scene file, as its motions are (it
+    was looked for in the current folder: ``armadapt simulate cell/scene.toml`` run from
+    elsewhere said "robot file not found")."""
+    from armadapt.cli import main
+
+    path = _copy(tmp_path)
+    robot_file = tmp_path / "robots" / "my_panda.toml"
+    robot_file.parent.mkdir()
+    robot_file.write_text((data_dir("robots") / "panda.toml").read_text())
+    path.write_text(path.read_text().replace('robot = "panda"', 'robot = "robots/my_panda.toml"'))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    scene = Scene.load(path)
+    assert scene.robot == str(robot_file.resolve())
+    robot = aa.Robot.load(scene.robot)
+    assert robot.joint_names == aa.Robot.load("panda").joint_names
+    path.write_text(path.read_text().replace("robots/my_panda.toml", "robots/nobody.toml"))
+    with pytest.raises(SceneError, match=r"robot file robots/nobody.toml not found \(looked in"):
+        Scene.load(path)
+    assert main(["simulate", str(path), "-o", str(elsewhere / "run.npz")]) == 2
+    assert not (elsewhere / "run.npz").exists()
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(key=st.sampled_from(["margin", "replan_period", "horizon", "n_particles", "time_budget", "rate",
                             "pause_distance", "learning_cycles", "control_rate"]),
