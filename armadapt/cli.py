@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("teach", help="turn recorded joint trajectories into a ProMP file")
     p.add_argument("demos", nargs="+", metavar="DEMO", help="CSV, NPZ or ROS bag files")
-    p.add_argument("--robot", required=True, help="shipped robot name (panda, ur5, xarm7) or a robot TOML")
+    p.add_argument("--robot", required=True, help="shipped robot name (panda, ur5, xarm7), a robot TOML file or a URDF")
     p.add_argument("-o", "--output", required=True, metavar="OUT.promp.json")
     p.add_argument("--n-basis", type=_at_least_two, default=7, help="basis functions per joint (default 7)")
     p.add_argument("--ridge", type=_non_negative, default=1e-6, help="ridge regularisation (default 1e-6)")

@@ -282,13 +282,18 @@ class Robot:
     # ------------------------------------------------------------ construction
     @classmethod
     def load(cls, name: str, collision: str = "capsules") -> Robot:
-        """Load a shipped robot (``robots/<name>.toml``) or a robot TOML file path."""
+        """Load a shipped robot (``robots/<name>.toml``), a robot TOML file path, or a URDF
+        (a path or ``package://`` URI ending in ``.urdf``: :meth:`from_urdf` with its
+        defaults, every movable joint controlled)."""
+        if str(name).endswith(".urdf"):
+            return cls.from_urdf(str(name), collision=collision)
         path = Path(name)
         if path.suffix != ".toml":
             path = data_dir("robots") / f"{name}.toml"
             if not path.exists():
                 shipped = sorted(p.stem for p in data_dir("robots").glob("*.toml"))
-                raise RobotError(f"unknown robot {name!r} (shipped robots: {', '.join(shipped)})")
+                raise RobotError(f"unknown robot {name!r} (shipped robots: {', '.join(shipped)}; "
+                                 "or a robot TOML file, or a URDF)")
         spec = read_spec(path)
         try:
             return cls.from_urdf(

@@ -1,7 +1,7 @@
 """Scene files: a shared workspace, the robot's task and the person's task.
 
 A scene TOML (see ``scenes/pick_place.toml``) places the stations and the robot base,
-names the robot (a shipped name, or a robot TOML file) and the ProMP files of its
+names the robot (a shipped name, a robot TOML file or a URDF) and the ProMP files of its
 motions (files relative to the scene file), sets the simulated person's parameters
 (task, timing, noise, dropouts, how close the robot may come to their goal before they
 wait) and the adapter's. Loading checks every field and says which one is wrong, in
@@ -191,7 +191,7 @@ def _parse(path: Path, doc: dict) -> Scene:
     for key in ("robot", "stations", "robot_motions", "robot_task", "human"):
         if key not in doc:
             fail(f"missing [{key}]" if key != "robot" else
-                 "missing 'robot' (a shipped robot name or a robot TOML file)")
+                 "missing 'robot' (a shipped robot name, a robot TOML file or a URDF)")
     stations = {}
     if not isinstance(doc["stations"], dict) or not doc["stations"]:
         fail("[stations] must map names to [x, y, z] positions")
@@ -234,17 +234,18 @@ def _parse(path: Path, doc: dict) -> Scene:
     simulation = _section(doc.get("simulation", {}), SimulationSpec, "simulation", fail)
     robot = doc["robot"]
     if not isinstance(robot, str):
-        fail("robot must be a shipped robot name (e.g. 'panda') or a robot TOML path")
-    if robot.endswith(".toml"):  # a robot file, relative to the scene file as its motions are
+        fail("robot must be a shipped robot name (e.g. 'panda'), a robot TOML file or a URDF")
+    if robot.endswith((".toml", ".urdf")) and not robot.startswith("package://"):
+        # a robot file, relative to the scene file as its motions are
         full = (path.parent / robot).resolve()
         if not full.exists():
             fail(f"robot: robot file {robot} not found (looked in {path.parent})")
         robot = str(full)
-    else:
+    elif not robot.endswith(".urdf"):  # a package:// URDF is looked up when the robot loads
         shipped = sorted(p.stem for p in data_dir("robots").glob("*.toml"))
         if robot not in shipped:
             fail(f"robot: unknown robot {robot!r}{did_you_mean(robot, shipped)} (shipped robots: "
-                 f"{', '.join(shipped)}; or a robot TOML path)")
+                 f"{', '.join(shipped)}; or a robot TOML or URDF file)")
     obstacles = doc.get("obstacles", [])
     if not isinstance(obstacles, list):
         fail("obstacles must be a list of [[obstacles]] tables")

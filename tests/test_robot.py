@@ -80,8 +80,20 @@ def test_self_clearance(panda):
     assert panda.self_clearance(folded)[0] < d
 
 
+def test_a_urdf_loads_by_name_as_from_urdf_does(tmp_path):
+    """Robot.load takes a URDF too (what teach --robot and a scene's robot pass on): an
+    arm we ship no robot file for."""
+    url = "package://example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
+    loaded, built = aa.Robot.load(url), aa.Robot.from_urdf(url)
+    assert loaded.joint_names == built.joint_names and len(loaded.joint_names) == 6
+    assert np.array_equal(loaded.upper, built.upper) and np.array_equal(loaded.jerk_limit, built.jerk_limit)
+    assert aa.Robot.load(url, collision="mesh").collision == "mesh"
+    with pytest.raises(RobotError, match="URDF file not found"):
+        aa.Robot.load(str(tmp_path / "missing.urdf"))
+
+
 def test_bad_robot_files(tmp_path):
-    with pytest.raises(RobotError, match="unknown robot 'robby'"):
+    with pytest.raises(RobotError, match="unknown robot 'robby'.*or a URDF"):
         aa.Robot.load("robby")
     with pytest.raises(RobotError, match="URDF file not found"):
         aa.Robot.from_urdf(tmp_path / "missing.urdf")

@@ -93,6 +93,7 @@ def test_a_robot_file_is_found_next_to_its_scene_from_any_folder(tmp_path, monke
     was looked for in the current folder: ``armadapt simulate cell/scene.toml`` run from
     elsewhere said "robot file not found")."""
     from armadapt.cli import main
+    from armadapt.robot import default_package_dirs, resolve_path
 
     path = _copy(tmp_path)
     robot_file = tmp_path / "robots" / "my_panda.toml"
@@ -111,6 +112,15 @@ def test_a_robot_file_is_found_next_to_its_scene_from_any_folder(tmp_path, monke
         Scene.load(path)
     assert main(["simulate", str(path), "-o", str(elsewhere / "run.npz")]) == 2
     assert not (elsewhere / "run.npz").exists()
+    # a URDF, next to the scene or by package:// URI
+    ur10 = "package://example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
+    urdf = tmp_path / "robots" / "ur10.urdf"
+    urdf.write_bytes(resolve_path(ur10, default_package_dirs()).read_bytes())
+    path.write_text(path.read_text().replace("robots/nobody.toml", "robots/ur10.urdf"))
+    assert Scene.load(path).robot == str(urdf.resolve())
+    assert aa.Robot.load(Scene.load(path).robot).nq == 6
+    path.write_text(path.read_text().replace("robots/ur10.urdf", ur10))
+    assert Scene.load(path).robot == ur10
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
