@@ -120,6 +120,7 @@ LOOKAHEAD, LOOKAHEAD_SAMPLES = 0.3, 6
 # the output's bounds that the target leaves)
 CURVATURE_SHARE = 0.95
 REST_CHECK_ROUNDING = 1e-9  # m: the separation's rounding, kept out of the resume check's reuse
+_CLOSED = "the adapter is closed: it no longer adapts to the person (make a new one)"
 _END = np.ones(1)  # the phase at a motion's end, as the plan's positions are asked for it
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
@@ -353,7 +354,8 @@ class Adapter:
     def close(self) -> None:
         """Stop the replanning worker (idempotent; no process or thread outlives it).
         Threaded, ``adapter.predictor`` is first brought up to date with what the worker's
-        copy learned (it learns there, off the control loop)."""
+        copy learned (it learns there, off the control loop). A closed adapter refuses to
+        ``step`` or ``start`` (nothing would adapt its plan to the person any more)."""
         if not self._closed:
             self._closed = True
             if isinstance(self._worker, ProcessWorker):
@@ -367,6 +369,8 @@ class Adapter:
     def start(self, t: float, q=None) -> None:
         """Start the first motion at time ``t``; ``q`` (default its mean start) is where
         the arm is now, at rest."""
+        if self._closed:
+            raise ArmadaptError(_CLOSED)
         self.time = float(t)
         self._begin(0, q)
         if q is not None:
@@ -380,6 +384,8 @@ class Adapter:
         (NaN: lost; None: no new sample this cycle), ``elbow`` and ``shoulder`` the same
         arm's markers of that motion-capture frame where they are tracked; returns the
         command for time ``t``."""
+        if self._closed:
+            raise ArmadaptError(_CLOSED)
         t = self._check_time(t)
         if hand is not None:
             self._observe(t, hand, elbow, shoulder)

@@ -194,6 +194,20 @@ def test_a_failing_worker_is_reported_and_the_arm_comes_to_rest(panda, motions, 
     adapter.close()  # idempotent
 
 
+@pytest.mark.parametrize("threaded", [False, True])
+def test_a_closed_adapter_refuses_to_step(panda, motions, threaded):
+    """After close (the end of a with block), step used to go on commanding the old plan
+    as "executing", with nothing adapting it to the person any more."""
+    with aa.Adapter(panda, motions, aa.HumanPredictor(), "hybrid", threaded=threaded) as adapter:
+        for k in range(5):
+            adapter.step((k + 1) * 0.01, np.array([1.5, 0.0, 0.3]))
+    for call in (lambda: adapter.step(0.06, np.array([1.5, 0.0, 0.3])), lambda: adapter.step(0.07),
+                 lambda: adapter.start(0.08)):
+        with pytest.raises(aa.ArmadaptError, match="the adapter is closed"):
+            call()
+    assert adapter.completed == 0 and adapter.arrivals == []  # what it did stays readable
+
+
 def test_no_new_marker_is_not_a_lost_marker(panda, motions):
     """hand=None in most cycles (a 1 kHz loop, 100 Hz motion capture) keeps the arm going;
     NaN (lost) for longer than the timeout stops it."""
