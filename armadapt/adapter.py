@@ -570,11 +570,16 @@ class Adapter:
             return
         weights = None if result.weights is None else kernel_vector(result.weights)  # a decoded plan: its own
         if weights is not None and checks.all_finite(weights):  # NaN or inf: refused
+            kept = self.weights
             self.weights = weights
-            self.plan_status = result.status or self.plan_status
-            self.plan_taught = result.taught
             # the phase has not moved yet this cycle: the new plan where last cycle's target was
-            self.output.rebase_plan(self._plan_now().state, self.rate, self.rate_dot)
+            state = self._plan_now().state
+            if checks.all_finite(state.ravel()):  # (3, nq) C: a 1-D view of it
+                self.plan_status = result.status or self.plan_status
+                self.plan_taught = result.taught
+                self.output.rebase_plan(state, self.rate, self.rate_dot)
+            else:  # finite weights whose plan overflows (1e308 and more): refused as NaN is
+                self.weights, self.plan_status = kept, "infeasible"
         elif result.weights is not None:  # a solver that returns NaN keeps nothing of it
             self.plan_status = "infeasible"
         if result.schedule is not None:

@@ -194,6 +194,30 @@ def test_a_failing_worker_is_reported_and_the_arm_comes_to_rest(panda, motions, 
     adapter.close()  # idempotent
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1.5e308])
+def test_a_plan_that_is_not_finite_is_refused_at_the_hand_over(panda, motions, bad):
+    """A deformer whose weights are NaN, inf, or finite but overflowing in the plan
+    (1.5e308): the adapter keeps its plan, says there is no safe deformation, and every
+    command stays finite and inside the limits (NaN weights once came out as NaN
+    commands saying "deformed"; overflowing ones as a plan of inf that the output braked
+    from, "limited")."""
+    import dataclasses
+
+    adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "spatial", deformer_options={"clock": "modelled"})
+    deformer = adapter._worker.replanner.deformers[0]
+    solve = deformer.solve
+    deformer.solve = lambda *a, **k: dataclasses.replace(solve(*a, **k), weights=np.full(len(a[1]), bad),
+                                                         status="deformed")
+    hand = panda.tool_position(motions[0].mean([0.5])[0]) + [0.0, 0.0, -0.05]  # on the path: deformed
+    taught = motions[0].mu_w.copy()
+    cmds = [adapter.step((k + 1) * 0.01, hand) for k in range(60)]
+    adapter.close()
+    assert np.array_equal(adapter.weights, taught)  # nothing of the bad plans was kept
+    assert all(c.status.reasons & Reason.NO_SAFE_DEFORMATION for c in cmds[10:])
+    assert not any(c.status.reasons & Reason.LIMITED for c in cmds)
+    assert_stream_ok(panda, cmds, 0.01)
+
+
 @pytest.mark.parametrize("threaded", [False, True])
 def test_a_closed_adapter_refuses_to_step(panda, motions, threaded):
     """After close (the end of a with block), step used to go on commanding the old plan
