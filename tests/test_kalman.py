@@ -50,6 +50,42 @@ def test_dropouts_and_outliers_do_not_derail_it():
     assert np.linalg.norm(f.velocity - vel[-1]) < 0.1
 
 
+@pytest.mark.parametrize("distance, duration", [(0.5, 0.4), (0.6, 0.3), (0.4, 0.2)])
+def test_a_fast_reach_is_followed_not_thrown_away(distance, duration):
+    """Reaches at 2.3-3.7 m/s at their peak, at 100 Hz with 3 mm of marker noise: the
+    gate used to throw 14 samples of each away as outliers and the filter fell 9-20 cm
+    behind the hand (a person who moves faster than the simulated one)."""
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 1.5, 0.01)
+    s = np.clip((t - 0.5) / duration, 0.0, 1.0)
+    x = distance * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    pos = np.stack([0.5 + x, np.zeros_like(t), np.full_like(t, 0.1)], axis=1)
+    f = HandFilter()
+    worst = 0.0
+    for k in range(len(t)):
+        f.update(t[k], pos[k] + rng.normal(0.0, 0.003, 3))
+        worst = max(worst, float(np.linalg.norm(f.position - pos[k])))
+    assert np.max(np.diff(x)) / 0.01 > 2.0  # fast indeed
+    assert worst < 0.04, worst  # 3.1 cm at most (it was 9-20 cm)
+    assert f.rejected_total <= 6
+
+
+def test_outliers_that_disagree_stay_outliers_and_a_jump_that_stays_is_followed():
+    """Two outliers in a row, far apart, are both thrown away; a marker that jumps and
+    stays there (a relabelled marker, or a hand that really is there) is followed from
+    the second sample on, at rest."""
+    f = HandFilter()
+    for k in range(50):
+        f.update(k * 0.01, np.array([0.5, 0.0, 0.1]))
+    assert not f.update(0.50, np.array([1.0, 0.0, 0.1]))
+    assert not f.update(0.51, np.array([0.5, 0.5, 0.1]))  # 0.7 m from the last one in 10 ms
+    assert np.linalg.norm(f.position - [0.5, 0.0, 0.1]) < 1e-3
+    assert f.update(0.52, np.array([0.5, 0.0, 0.1]))
+    assert not f.update(0.53, np.array([0.8, 0.0, 0.1]))
+    assert f.update(0.54, np.array([0.8, 0.0, 0.1]))  # the same place again: the hand is there
+    assert np.allclose(f.position, [0.8, 0.0, 0.1]) and np.allclose(f.velocity, 0.0)
+
+
 def test_lost_marker_predicts_and_irregular_rates():
     f = HandFilter()
     f.update(0.0, np.zeros(3))
