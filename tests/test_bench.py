@@ -48,3 +48,16 @@ def test_the_steal_meter_gives_the_share_stolen_while_its_block_ran(tmp_path):
     with StealMeter() as steal:  # this machine's own, where it has one
         sum(i * i for i in range(200_000))
     assert steal.share is None or 0.0 <= steal.share <= 1.0
+
+
+def test_the_loop_probes_run_the_same_work_at_any_rate():
+    import numpy as np
+
+    from armadapt.bench.loop import _fixed_arithmetic, probe_loop
+
+    x = np.linspace(0.0, 1.0, 64)
+    expected = sum(np.sin(x[i] * r) for r in range(30) for i in range(64))
+    assert np.isclose(_fixed_arithmetic(x, 30), expected, rtol=1e-12)
+    for probe in ("empty", "arithmetic", "output"):
+        out = probe_loop(1000.0, 0.05, probe)
+        assert len(out["steps"]) == 50 and np.all(out["steps"] > 0) and out["period"] == 1e-3

@@ -14,9 +14,11 @@ hypervisor gave to other guests while it ran (steal).
 from __future__ import annotations
 
 import gc
+import math
 import os
 import time
 
+import numba
 import numpy as np
 
 from ..adapter import Adapter
@@ -101,20 +103,35 @@ def _control_loop(rate, seconds, mode, marker_rate, collect, seed, wait, worker_
     return {"steps": steps, "reasons": seen["reasons"], "replans": replans, "period": period, "steal": steal.share}
 
 
+@numba.njit(cache=True)
+def _fixed_arithmetic(x, rounds):  # pragma: no cover - compiled
+    """``rounds`` passes of sines over ``x``: work with no memory traffic to speak of."""
+    acc = 0.0
+    for r in range(rounds):
+        for i in range(x.shape[0]):
+            acc += math.sin(x[i] * r)
+    return acc
+
+
 def probe_loop(rate: float, seconds: float, probe: str) -> dict:
     """The same loop around a fixed piece of work instead of the step, to tell what the
-    machine adds: "empty" (a call that does nothing) or "output" (the jerk-limited
-    output filter alone, tracking a sinusoid on the Panda: the same work at any rate)."""
+    machine adds: "empty" (a call that does nothing), "arithmetic" (one compiled call of
+    fixed arithmetic on 64 numbers, 1920 sines: what the machine does to code that has
+    almost nothing in its caches to lose) or "output" (the jerk-limited output filter
+    alone, tracking a sinusoid on the Panda: the same work at any rate)."""
     robot = Robot.load(Scene.load("pick_place").robot)
     output = JerkLimitedOutput(robot, robot.home)
     period = 1.0 / rate
     amplitude = 0.2 * np.ones(robot.nq)
     zero = np.zeros(robot.nq)
+    numbers = np.linspace(0.0, 1.0, 64)
 
     def cycle(k: int) -> None:
         if probe == "output":
             t = k * period
             output.track(period, robot.home + amplitude * np.sin(t), amplitude * np.cos(t), zero)
+        elif probe == "arithmetic":
+            _fixed_arithmetic(numbers, 30)
 
     for k in range(int(0.5 * rate)):
         cycle(k)
@@ -157,6 +174,9 @@ def run(quick: bool = False) -> Section:
     probe_seconds = 2.0 if quick else 10.0
     _row(sec, "probe, 1 kHz: an empty call (what the loop itself costs)", probe_loop(1000.0, probe_seconds, "empty"),
          False)
+    for rate in (1000.0, 100.0):
+        _row(sec, f"probe, {rate:.0f} Hz: fixed compiled arithmetic (64 numbers; the same work at either rate)",
+             probe_loop(rate, probe_seconds, "arithmetic"), False)
     for rate in (1000.0, 100.0):
         _row(sec, f"probe, {rate:.0f} Hz: the output filter alone (the same work at either rate)",
              probe_loop(rate, probe_seconds, "output"), False)
