@@ -55,6 +55,7 @@ ERROR_SHARE = 0.5
 # (JerkLimitedOutput._step; at the limit itself the bound is reached to 3e-13)
 AFTER_FOLLOW_JERK = 0.99
 _BEYOND_BAND, _ON_TARGET, _OFF_TARGET = 0, 1, 2  # what _error_start finds
+CUBIC_ROUNDING = 1e-6  # of the jerk limit a nearest cubic keeps below it (see _nearest_cubic)
 FOLLOW_BAND = 0.94  # of each velocity and acceleration limit a followed error brings the command back to
 # Tracking (position interface), each joint on its own time-optimal course: synchronised,
 # every joint waited for the slowest one's arrival and fell behind its own target (in
@@ -467,7 +468,12 @@ def _nearest_cubic(state, before, j_max, dt, n):  # pragma: no cover - compiled
         by_q = 6.0 * (state[i] - q0 - v0 * dt - 0.5 * a0 * dt * dt) / (dt * dt * dt)
         by_v = 2.0 * (state[n + i] - v0 - a0 * dt) / (dt * dt)
         by_a = (state[2 * n + i] - a0) / dt
-        j = min(max((by_q + by_v + by_a) / 3.0, -j_max[i]), j_max[i])
+        # clipped a hair inside the limit: the check that follows (_within) recomputes
+        # this jerk from the positions, whose rounding at 1 kHz (6 eps |q| / dt^3, up to
+        # 3e-8 of a UR10's limit) made a cubic clipped to the limit itself fail it in
+        # half of the cases, and the plain Ruckig took over
+        jm = j_max[i] * (1.0 - CUBIC_ROUNDING)
+        j = min(max((by_q + by_v + by_a) / 3.0, -jm), jm)
         out[i] = q0 + v0 * dt + 0.5 * a0 * dt * dt + j * dt * dt * dt / 6.0
         out[n + i] = v0 + a0 * dt + 0.5 * j * dt * dt
         out[2 * n + i] = a0 + j * dt

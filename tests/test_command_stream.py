@@ -428,6 +428,62 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
 
 
+def test_a_cubic_clipped_to_the_jerk_limit_passes_its_own_check_at_1khz():
+    """The nearest cubic of a step that asks for ten times the jerk limit is clipped to
+    it; the check that follows recomputes its jerk from positions of up to 3 rad, whose
+    rounding at 1 kHz used to put every one of 2000 such cubics over the limit by a hair
+    (the follow was refused and the plain Ruckig left a UR10 0.36 rad behind its plan)."""
+    from armadapt.output import _nearest_cubic
+
+    rng = np.random.default_rng(0)
+    n, dt = 6, 1e-3
+    j_max = np.full(n, 160.0 * 0.98)
+    for _ in range(2000):
+        before = np.concatenate([rng.uniform(-3, 3, n), rng.uniform(-1, 1, n), rng.uniform(-5, 5, n)])
+        q0, v0, a0 = before[:n], before[n:2 * n], before[2 * n:]
+        sign = rng.choice([-1.0, 1.0], (3, n))
+        want = np.concatenate([q0 + v0 * dt + 0.5 * a0 * dt**2 + sign[0] * 10 * j_max * dt**3 / 6,
+                               v0 + a0 * dt + sign[1] * 10 * j_max * dt**2 / 2, a0 + sign[2] * 10 * j_max * dt])
+        near = _nearest_cubic(want, before, j_max, dt, n)
+        by_q = 6 * (near[:n] - q0 - v0 * dt - 0.5 * a0 * dt**2) / dt**3
+        by_v = 2 * (near[n:2 * n] - v0 - a0 * dt) / dt**2
+        by_a = (near[2 * n:] - a0) / dt
+        for implied in (by_q, by_v, by_a):
+            assert np.all(np.abs(implied) <= j_max)
+        assert np.all(np.abs(by_a) > 0.99 * j_max)  # at the limit, not far inside it
+
+
+@pytest.mark.parametrize("arm, mode", [("ur10", "hybrid"), ("ur5", "spatial")])
+def test_at_1khz_the_command_follows_its_plan_past_a_parked_hand(arm, mode):
+    """The parked hand of the test above (for 3 s) at 1 kHz, markers at 100 Hz: the command stays
+    near the plan that was checked for clearance (it fell 0.36 rad behind on the UR10 in
+    hybrid mode and 0.15 rad on the UR5 in spatial, where follows were refused by
+    rounding) and the stream keeps every limit."""
+    from armadapt.bench.obstacles import taught_motion
+    from armadapt.output import limit_ratios
+
+    robot = OTHER_ARMS[arm]()
+    promp = taught_motion(robot, np.random.default_rng(5))
+    hand = robot.tool_position(promp.mean([0.5])[0]) + [0.0, 0.0, -0.05]
+    adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), mode, deformer_options={"clock": "modelled"},
+                         repeat=False)
+    rng = np.random.default_rng(0)
+    qs, behind = [], 0.0
+    for k in range(6000):
+        t = (k + 1) * 1e-3
+        sample = None
+        if k % 10 == 0:
+            sample = hand + rng.normal(0.0, 0.003, 3) if t < 3.0 else hand + [0.0, 2.5, 0.8]
+        cmd = adapter.step(t, sample)
+        qs.append(cmd.q)
+        planned = adapter.motions[adapter.motion].trajectory(adapter.weights, [cmd.phase])[0]
+        behind = max(behind, float(np.abs(cmd.q - planned).max()))
+    adapter.close()
+    assert behind <= 0.02, behind  # measured 0.007 (UR10) and 0.003 rad (UR5)
+    assert adapter.completed == 1
+    assert max(limit_ratios(robot, np.array(qs), 1e-3).values()) <= 1.0
+
+
 def test_a_sharp_detour_on_an_so101_keeps_the_command_inside_its_limits():
     """An SO-101 (URDF alone, the default limits 10 rad/s^2 and 200 rad/s^3) deforming
     around a parked hand: its detours once asked for 2.5 times its acceleration limit at
