@@ -470,8 +470,8 @@ def _nearest_cubic(state, before, j_max, dt, n):  # pragma: no cover - compiled
         by_a = (state[2 * n + i] - a0) / dt
         # clipped a hair inside the limit: the check that follows (_within) recomputes
         # this jerk from the positions, whose rounding at 1 kHz (6 eps |q| / dt^3, up to
-        # 3e-8 of a UR10's limit) made a cubic clipped to the limit itself fail it in
-        # half of the cases, and the plain Ruckig took over
+        # 3e-8 of a UR10's limit) put a joint of every cubic clipped to the limit itself
+        # over it (2000 of 2000 in a test), and the plain Ruckig took over
         jm = j_max[i] * (1.0 - CUBIC_ROUNDING)
         j = min(max((by_q + by_v + by_a) / 3.0, -jm), jm)
         out[i] = q0 + v0 * dt + 0.5 * a0 * dt * dt + j * dt * dt * dt / 6.0
