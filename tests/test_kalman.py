@@ -52,20 +52,16 @@ def test_dropouts_and_outliers_do_not_derail_it():
 
 @pytest.mark.parametrize("distance, duration", [(0.5, 0.4), (0.6, 0.3), (0.4, 0.2)])
 def test_a_fast_reach_is_followed_not_thrown_away(distance, duration):
-    """Reaches at 2.3-3.7 m/s at their peak, at 100 Hz with 3 mm of marker noise: the
-    gate used to throw 14 samples of each away as outliers and the filter fell 9-20 cm
-    behind the hand (a person who moves faster than the simulated one)."""
-    rng = np.random.default_rng(0)
-    t = np.arange(0.0, 1.5, 0.01)
-    s = np.clip((t - 0.5) / duration, 0.0, 1.0)
-    x = distance * (10 * s**3 - 15 * s**4 + 6 * s**5)
-    pos = np.stack([0.5 + x, np.zeros_like(t), np.full_like(t, 0.1)], axis=1)
+    """Reaches at 2.3-3.7 m/s at their peak, at 100 Hz with marker noise: the gate used
+    to throw 14 samples of each away as outliers and the filter fell 9-20 cm behind the
+    hand (a person who moves faster than the simulated one)."""
+    t, pos, vel, obs = min_jerk_reach(distance, duration, rate=100.0)
     f = HandFilter()
     worst = 0.0
     for k in range(len(t)):
-        f.update(t[k], pos[k] + rng.normal(0.0, 0.003, 3))
+        f.update(t[k], obs[k])
         worst = max(worst, float(np.linalg.norm(f.position - pos[k])))
-    assert np.max(np.diff(x)) / 0.01 > 2.0  # fast indeed
+    assert np.linalg.norm(vel, axis=1).max() > 2.0  # fast indeed
     assert worst < 0.04, worst  # 3.1 cm at most (it was 9-20 cm)
     assert f.rejected_total <= 6
 
