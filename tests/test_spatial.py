@@ -494,3 +494,37 @@ def test_a_result_says_whether_its_plan_is_the_taught_motion(panda, promp):
     kept = SpatialDeformer(panda, promp, gain_tolerance=1.0, **MODELLED).solve(0.2, around.weights, hand,
                                                                                        rate)
     assert kept.status == "clear" and np.array_equal(kept.weights, around.weights) and not kept.taught
+
+
+@pytest.mark.parametrize("arm", ["ur5", "xarm7", "panda"])
+def test_once_the_person_has_gone_the_plan_stays_the_taught_motion(arm, panda, promp):
+    """A plan deformed around a hand on the path; then the hand is gone and the arm
+    executes what each replan returns, every 50 ms to the motion's end. Once returned,
+    the plan stays the taught motion from here: that motion moves with the phase, and a
+    plan kept unchanged drifted from it until it was "deformed" again and pulled part of
+    the way back (the UR5 and the xArm 7 flipped 7 times each; the shipped Panda motion
+    never did). In the adapter, a Kinova's status went executing, deformed, executing
+    11 times in the 3.4 s after the person left (now 6 changes: its reasons, slowing for
+    its plan's velocity cap and back, one return, and the end)."""
+    if arm == "panda":
+        robot, motion = panda, promp
+    else:
+        robot = aa.Robot.load(arm)
+        motion = taught_motion(robot, np.random.default_rng(5))
+    rate = 1.0 / motion.duration
+    deformer = SpatialDeformer(robot, motion, margin=MARGIN, **MODELLED)
+    hand = robot.tool_position(motion.mean([0.5])[0]) + [0.0, 0.0, -0.05]
+    near = aa.Prediction.static(hand, 0.05, horizon=5.0)
+    far = aa.Prediction.static(hand + [0.0, 2.5, 0.8], 0.05, horizon=5.0)
+    weights = motion.mu_w
+    for _ in range(10):
+        weights = deformer.solve(0.0, weights, near, rate).weights
+    assert not np.allclose(weights, motion.mu_w)  # deformed indeed
+    phase, taught = 0.0, []
+    while phase < 0.95:
+        result = deformer.solve(phase, weights, far, rate)
+        assert result.status in ("clear", "deformed") and result.min_clearance > MARGIN
+        taught.append(result.taught)
+        weights, phase = result.weights, phase + 0.05 * rate
+    first = taught.index(True)
+    assert first <= 30 and all(taught[first:]), taught

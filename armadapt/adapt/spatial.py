@@ -20,7 +20,9 @@ One replan:
 
 1. The taught motion from here, ``P(mu_w)`` (closed form: continuity, and the goal),
    is where a plan returns once the person has gone. If the executed plan is safe and
-   already equal to it: ``"clear"``, a cheap check and no solve.
+   already equal to it: ``"clear"``, a cheap check and no solve. That motion moves with
+   the phase: a safe plan within ``RETURN_SNAP`` of it is replaced by it where that is
+   safe too (one more check, no solve).
 2. A safe executed plan that is not: the SQP from it, with a first trust region that
    reaches ``P(mu_w)``: with nothing in the way its first step lands there, else it pulls
    the plan back as far as the linearised margin allows.
@@ -71,6 +73,9 @@ STALL_WINDOW = 2  # ... over this many iterations has stalled
 LINEAR_SLACK = 1e-3  # rad or rad/s of limits, continuity or goal violation compared as none
 SAFE_REFUSALS = 2  # refused steps after which a safe plan is kept for this replan
 UNCHANGED = 1e-3  # rad: plans this close on every remaining phase are the same plan (1 mm at 1 m)
+# rad: a safe plan this close to the taught motion from here is replaced by it where that
+# is safe too (see SpatialDeformer._snapped); farther, the SQP pulls it back
+RETURN_SNAP = 1e-2
 
 
 @dataclass(frozen=True)
@@ -250,8 +255,12 @@ class SpatialDeformer:
     def _keep_or_return(self, prob: DeformationProblem, given: Evaluation, clock: Clock) -> Deformation:
         """A safe plan: unchanged if it is the taught motion from here, else pulled back."""
         home = prob.returned()
-        if _same_plan(prob, given.weights, home):
-            return self._result(prob, given, "clear", 0, clock, "given")
+        if _same_plan(prob, given.weights, home, RETURN_SNAP):
+            snapped = self._snapped(prob, given, home, clock)
+            if _same_plan(prob, snapped.weights, given.weights):
+                return self._result(prob, snapped, "clear", 0, clock, "given")
+            if snapped is not given:
+                return self._result(prob, snapped, "deformed", 0, clock, "returned")
         # a trust region that reaches the taught motion: with nothing in the way the first
         # step lands on it (the QP's minimiser), else as close as the linearised margin allows
         reach = np.clip(np.abs(home - given.weights), 0.1 * self.trust_region, 4.0 * self.trust_region)
@@ -260,6 +269,23 @@ class SpatialDeformer:
         returned = moved and _same_plan(prob, run.best.weights, home)
         return self._result(prob, run.best, "deformed" if moved else "clear", run.iterations, clock,
                             "returned" if returned else "given")
+
+    def _snapped(self, prob: DeformationProblem, given: Evaluation, home: np.ndarray, clock: Clock) -> Evaluation:
+        """The taught motion from here itself, where it keeps every piece (for a safe plan
+        within ``RETURN_SNAP`` of it); else the plan as given.
+
+        The taught motion from here moves with the phase: the continuation nearest to
+        ``mu_w`` of a plan that continues an earlier one is not that plan (it moves by
+        ``(I - K E)`` of the plan's offset from ``mu_w`` as the equalities ``E`` move with
+        the phase). Kept unchanged at every replan, a plan returned to it drifted away (on
+        a Kinova after the person had left, by 0.04-1.3 mrad per replan) until it was
+        "deformed" again, and the SQP pulled it part of the way back: the status went
+        executing, deformed, executing with nobody there (11 changes in 3.4 s)."""
+        if _same_plan(prob, given.weights, home, 1e-9):  # the same but for rounding: kept as given
+            return given
+        snapped = prob.evaluate(home, near=given, trust=np.zeros_like(home))
+        clock.charge("evaluate")
+        return snapped if snapped.feasible and not snapped.inside_now else given
 
     def _deform(self, prob: DeformationProblem, given: Evaluation, clock: Clock) -> Deformation:
         """An unsafe plan: SQP from the ranked starts until one converges safe."""
@@ -473,8 +499,13 @@ def _agree(stuck: list[tuple[int, int, int, float]]) -> bool:
     return False
 
 
-def _same_plan(prob: DeformationProblem, a, b) -> bool:
-    """Whether two plans agree to ``UNCHANGED`` rad on every remaining phase (weights
-    bound positions: the basis is a partition of unity)."""
-    diff = np.abs(np.asarray(a) - np.asarray(b)) * prob.active
-    return bool(diff.max() <= UNCHANGED)
+def _same_plan(prob: DeformationProblem, a, b, tolerance: float = UNCHANGED) -> bool:
+    """Whether two plans' joint positions agree to ``tolerance`` rad at every phase the
+    limits are checked at (64 from the current phase to the end): ``|Phi (a - b)|``.
+
+    (Compared weight by weight, a weight whose basis function reaches the remaining
+    phases with its tail alone made plans "different" whose positions agreed to 6 urad:
+    on a Kinova the projection onto the taught motion from here moved such a weight by
+    25 mrad.)"""
+    diff = (np.asarray(a, dtype=float) - np.asarray(b, dtype=float)).reshape(prob.nq, -1)
+    return bool(np.abs(prob.limits.phi @ diff.T).max() <= tolerance)
