@@ -83,6 +83,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 MODES = ("none", "spatial", "temporal", "hybrid")
+_NO_SAFE_DEFORMATION = ("budget", "infeasible")  # the deformer's outcomes that found no safe plan
 STOP_FRACTION = 2e-3  # of the nominal rate: below this the arm counts as stopped
 MOVE_FRACTION = 5e-2  # of the nominal rate: above this a stopped arm counts as moving again
 SLOW_FRACTION = 0.98  # of the nominal rate: below this (and not speeding up) the arm is slowing
@@ -92,6 +93,10 @@ SLOW_FRACTION = 0.98  # of the nominal rate: below this (and not speeding up) th
 SLOWED_FRACTION = 0.99
 SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at rest moves again
 SSM_HOLD = 0.2  # s: the speed-and-separation cap is the lowest of this long (it follows a marker's noise)
+# s: "no safe deformation" is said for this long after the last replan that found none. A
+# UR5 at rest beside a parked hand got "infeasible" and "deformed" in turn from replans
+# 50-150 ms apart, and its status said so and did not 40 times in 5 s
+NO_SAFE_HOLD = 0.5
 CLOCK_EPS = 1e-9  # s: a hand-over due at a sum of periods is due at the cycle that rounds just below it
 HEADROOM = 0.9  # share of the joint limits the phase may use (the joint filter keeps the rest)
 # share of the jerk limits the phase's own jerk ``q' r''`` may use when it speeds up:
@@ -296,6 +301,7 @@ class Adapter:
         self.last_seen = -math.inf
         self.next_replan = -math.inf
         self.plan_status = "clear"
+        self._no_safe_at = -math.inf  # when a replan last found no safe deformation (s)
         self.plan_taught = True  # the plan is the taught motion (no deformation in force)
         self.schedule: RateSchedule | None = None
         self._epoch = 0
@@ -468,6 +474,8 @@ class Adapter:
         self._epoch += 1
         self._asked = None
         self.plan_status = "clear"
+        self._no_safe_at = -math.inf
+        self._no_safe_at = -math.inf  # when a replan last found no safe deformation (s)
         self.plan_taught = True  # the plan is the taught motion (no deformation in force)
         self._stopped_since, self._going_on = None, False
         self._ssm_hold.reset()  # the cap belongs to the path: a new motion starts without it
@@ -584,6 +592,8 @@ class Adapter:
             self.plan_status = "infeasible"
         if result.schedule is not None:
             self.schedule = result.schedule
+        if self.plan_status in _NO_SAFE_DEFORMATION:
+            self._no_safe_at = self._t
 
     # --------------------------------------------------------------- rate
     def _desired_rate(self) -> tuple[float, Word, Reason]:
@@ -610,7 +620,7 @@ class Adapter:
             # a deformation in force, whether this replan changed it, kept it, or found no
             # safe one and hands over the best it found (then with its reason)
             word = Word.DEFORMED
-        if self.plan_status in ("budget", "infeasible"):
+        if self.plan_status in _NO_SAFE_DEFORMATION or self._t - self._no_safe_at < NO_SAFE_HOLD:
             reasons |= Reason.NO_SAFE_DEFORMATION
         if self.mode != "none":
             if self._t - self.last_seen > self.lost_timeout:

@@ -387,7 +387,10 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     command stream keeps every limit. The status changes stay few: a deformation kept
     unchanged by a replan is still "deformed", not "executing" (UR5: 22 changes before),
     and the speed-and-separation cap is held at its lowest of 0.2 s (it followed the
-    marker's noise). The command stays near the plan it follows."""
+    marker's noise). The command stays near the plan it follows. The printed status
+    changes at most 15 times while the hand is parked: a replan that found no safe
+    deformation is said for 0.5 s (the UR5 in hybrid mode said "no safe deformation" and
+    did not 33 times in 6 s, the Panda in spatial 21; now 11 and 8)."""
     from armadapt.bench.obstacles import taught_motion
     from armadapt.output import limit_ratios
 
@@ -398,13 +401,14 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), mode, deformer_options={"clock": "modelled"},
                          repeat=False)
     rng = np.random.default_rng(0)
-    words, qs, closest, behind = [], [], np.inf, 0.0
+    words, printed, qs, closest, behind = [], [], [], np.inf, 0.0
     for k in range(1000):
         t = (k + 1) * 0.01
         parked = t < 6.0
         sample = hand + rng.normal(0.0, 0.003, 3) if parked else hand + [0.0, 2.5, 0.8]
         cmd = adapter.step(t, sample)
         words.append(cmd.status.word)
+        printed.append(str(cmd.status))
         qs.append(cmd.q)
         planned = adapter.motions[adapter.motion].trajectory(adapter.weights, [cmd.phase])[0]
         behind = max(behind, float(np.abs(cmd.q - planned).max()))
@@ -423,6 +427,7 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     stops = sum(1 for a, b in zip(during, during[1:]) if b is Word.STOPPED and a is not Word.STOPPED)
     changes = sum(a is not b for a, b in zip(during, during[1:]))
     assert stops <= 1 and changes <= 10, during  # without the held cap: UR5 spatial and Kinova hybrid more
+    assert sum(a != b for a, b in zip(printed[:600], printed[1:600])) <= 15, printed[:600]
     assert adapter.completed == 1
     assert closest > 0.02
     assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
