@@ -95,7 +95,7 @@ SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at res
 SSM_HOLD = 0.2  # s: the speed-and-separation cap is the lowest of this long (it follows a marker's noise)
 # s: "no safe deformation" is said for this long after the last replan that found none. A
 # UR5 at rest beside a parked hand got "infeasible" and "deformed" in turn from replans
-# 50-150 ms apart, and its status said so and did not 40 times in 5 s
+# 50-150 ms apart, and its printed status changed 33 times in 6 s (now 11)
 NO_SAFE_HOLD = 0.5
 CLOCK_EPS = 1e-9  # s: a hand-over due at a sum of periods is due at the cycle that rounds just below it
 HEADROOM = 0.9  # share of the joint limits the phase may use (the joint filter keeps the rest)
@@ -474,7 +474,6 @@ class Adapter:
         self._epoch += 1
         self._asked = None
         self.plan_status = "clear"
-        self._no_safe_at = -math.inf
         self._no_safe_at = -math.inf  # when a replan last found no safe deformation (s)
         self.plan_taught = True  # the plan is the taught motion (no deformation in force)
         self._stopped_since, self._going_on = None, False

@@ -35,7 +35,7 @@ class Reason(enum.Flag):
     NONE = 0
     HAND_LOST = enum.auto()  # no marker for longer than the timeout: come to rest
     SPEED_SEPARATION = enum.auto()  # the ISO/TS 15066 monitor caps the speed
-    NO_SAFE_DEFORMATION = enum.auto()  # the deformer found no safe plan (infeasible or out of time) within 0.5 s
+    NO_SAFE_DEFORMATION = enum.auto()  # a replan of the last 0.5 s found no safe plan (infeasible, out of time)
     MAKING_ROOM = enum.auto()  # going on, because stopping here would block the person
     WAITED = enum.auto()  # stood long enough for a hand that does not come: going on
     WORKER_LATE = enum.auto()  # the replanner did not answer in time: come to rest
