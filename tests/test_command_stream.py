@@ -607,3 +607,35 @@ def test_a_target_whose_acceleration_steps_is_followed_within_the_jerk_limits(ra
         gaps.append(float(np.abs(cmds[-1].q - q).max()))
     assert max(gaps) <= 5e-3, max(gaps)
     assert_stream_ok(robot, cmds, dt)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(arm=st.sampled_from(["ur5", "xarm7", "kinova", "ur10"]),
+       mode=st.sampled_from(["spatial", "temporal", "hybrid"]), rate=st.sampled_from([100.0, 1000.0]),
+       seed=st.integers(0, 50), lose=st.floats(0.0, 1.0))
+def test_other_arms_command_streams_keep_every_limit(arm, mode, rate, seed, lose):
+    """The property test above on arms we ship no motions for (a motion taught for each),
+    with a person who wanders across the middle of the arm's path (up to 0.3 m each way
+    at up to 1.2 m/s), markers at 100 Hz, and the marker lost for 0.6 s somewhere."""
+    from armadapt.bench.obstacles import taught_motion
+
+    robot = OTHER_ARMS[arm]()
+    promp = taught_motion(robot, np.random.default_rng(5))
+    rng = np.random.default_rng(seed)
+    middle = robot.tool_position(promp.mean([0.5])[0])
+    amplitude, omega, offset = rng.uniform(0.0, 0.3, 3), rng.uniform(0.5, 4.0, 3), rng.uniform(0, 2 * np.pi, 3)
+    adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), mode, deformer_options={"clock": "modelled"},
+                         repeat=False)
+    dt, every = 1.0 / rate, int(round(rate / 100.0))
+    n = int(6.0 * rate)
+    lost = range(int(lose * n), int(lose * n) + int(0.6 * rate))
+    cmds = []
+    for k in range(n):
+        t = (k + 1) * dt
+        hand = None
+        if k % every == 0:
+            hand = np.full(3, np.nan) if k in lost else middle + amplitude * np.sin(omega * t + offset)
+        cmds.append(adapter.step(t, hand))
+    adapter.close()
+    assert_stream_ok(robot, cmds, dt)
+    assert not any(Reason.LIMITED in c.status.reasons for c in cmds)
