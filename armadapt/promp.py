@@ -207,6 +207,14 @@ class ProMP:
             raise InputError(f"weights must have length {self.n_weights}, got shape {w.shape}")
         return w.reshape(*w.shape[:-1], self.n_joints, self.n_basis)
 
+    def kernel_weights(self, w) -> np.ndarray:
+        """:meth:`weight_matrix` as a fresh writable C-ordered array, for compiled kernels.
+        Numba compiles a read-only argument as another type, and plans are read-only once
+        handed out (a deformation's weights, the taught motion): a kernel given a view of
+        one compiled itself again in the middle of a replan (0.9 s in the worker, on the
+        first run after an install, and the worker was reported late)."""
+        return np.array(self.weight_matrix(w), order="C")
+
     # ------------------------------------------------------------ trajectories
     def trajectory(self, w, z, derivative: int = 0) -> np.ndarray:
         """Joint positions (or d^k q / dz^k) of weight vector(s) ``w`` at phases ``z``.

@@ -74,6 +74,28 @@ def test_limits_hold_between_the_samples(panda, promp):
         assert np.all(np.abs(ddq[:, i] - chord_a) <= state.pad_a[i] + 1e-12)
 
 
+
+def test_a_read_only_plan_compiles_no_second_kernel(panda, promp):
+    """Plans are read-only once handed out (the taught motion, a deformation's weights);
+    numba compiles a read-only argument as another type, and a replan that compiled a
+    kernel again took 0.9 s in the worker on the first run after an install (reported
+    late, the arm came to rest). Every kernel that takes a plan gets a writable copy."""
+    from armadapt.adapt.limits import _limit_state, _limit_violations
+    from armadapt.adapt.path import _curvature
+
+    frozen = promp.mu_w  # read-only
+    assert not frozen.flags.writeable
+    limits = JointLimits(panda, promp, 0.2, 1.0 / promp.duration, n_samples=32)
+    check = PathCheck(panda, promp, 0.1, 0.0, aa.Prediction.static([3.0, 3.0, 3.0], 0.1), 1.0 / promp.duration)
+    for w in (frozen, frozen.copy()):
+        limits.evaluate(w)
+        limits.violations(np.stack([w, w]))
+        check.profile(w)
+        check.curvature(w)
+    for kernel, argument in ((_limit_state, 3), (_limit_violations, 3), (_curvature, 0)):
+        assert kernel.signatures, kernel
+        assert all(sig[argument].mutable for sig in kernel.signatures), kernel
+
 def test_basis_derivative_bounds_hold_densely(promp):
     z = np.linspace(0.0, 1.0, 20001)
     basis = promp.basis

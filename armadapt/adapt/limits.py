@@ -77,7 +77,7 @@ class JointLimits:
         self._aim_q, self._aim_v, self._aim_a = aim_q, aim_q / self.rate, aim_q / self.rate**2
 
     def evaluate(self, w, jacobian: bool = False) -> LimitState:
-        wm = np.ascontiguousarray(self.promp.weight_matrix(w))
+        wm = self.promp.kernel_weights(w)
         q, dq, ddq, pad_q, pad_v, pad_a, over = _limit_state(self.phi, self.dphi, self.ddphi, wm, self.b2, self.b3,
                                                              self.b4, self.h**2 / 8.0, self.lower, self.upper,
                                                              self.v_max, self.a_max, self.rate)
@@ -85,7 +85,7 @@ class JointLimits:
 
     def violations(self, weights: np.ndarray) -> np.ndarray:
         """:attr:`LimitState.violation` of many plans at once, (C, n) -> (C,)."""
-        wm = np.ascontiguousarray(self.promp.weight_matrix(np.atleast_2d(weights)))  # (C, nq, N)
+        wm = self.promp.kernel_weights(np.atleast_2d(weights))  # (C, nq, N)
         over = _limit_violations(self.phi, self.dphi, self.ddphi, wm, self.b2, self.b3, self.b4, self.h**2 / 8.0,
                                  self.lower, self.upper, self.v_max, self.a_max, self.rate)
         return np.maximum(over - self.tolerance, 0.0)

@@ -174,7 +174,7 @@ class PathCheck:
         last = self._last_profile
         if last is not None and np.array_equal(last[0], w):
             return last[1]
-        wm = self.promp.weight_matrix(w)
+        wm = self.promp.kernel_weights(w)
         curvature, speed = self._bounds(wm)
         out = (wm, np.ascontiguousarray(self.phi_fine @ wm.T), curvature)
         self._last_profile = (w.copy(), out, speed)
@@ -189,7 +189,7 @@ class PathCheck:
     def curvature(self, w) -> np.ndarray:
         """(B,): ``M_b``, a bound on ``|d^2 x / dz^2|`` of any point of body b (m per unit
         phase squared) over the rest of the plan (module docstring)."""
-        return self._bounds(self.promp.weight_matrix(w))[0]
+        return self._bounds(self.promp.kernel_weights(w))[0]
 
     def _bounds(self, wm) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`curvature` and :meth:`joint_speed` of weight matrix ``wm``, in one pass."""
