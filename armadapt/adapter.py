@@ -129,6 +129,7 @@ _CLOSED = "the adapter is closed: it no longer adapts to the person (make a new 
 _END = np.ones(1)  # the phase at a motion's end, as the plan's positions are asked for it
 _SCHEDULE_WORDS = {"cruise": Word.EXECUTING, "escaping": Word.EXECUTING, "slowing": Word.SLOWING,
                    "stopped": Word.STOPPED, "resuming": Word.RESUMING, "hard_stop": Word.HARD_STOP}
+_WAITING_WORDS = (Word.STOPPED, Word.SLOWING, Word.HARD_STOP)  # what a standoff's patience overrides
 
 
 @dataclass(frozen=True)
@@ -612,7 +613,10 @@ class Adapter:
                 reasons |= Reason.MAKING_ROOM
             if self.schedule.blocked:
                 reasons |= Reason.OBSTACLE  # nobody will move it: the arm waits, whatever the patience
-            elif self._waited_enough(word):
+            elif self._waited_enough(word) and word in _WAITING_WORDS:
+                # said only while it overrides a wait: once a replan no longer asks the arm
+                # to wait, it is not going on because it waited (the five arms of the parked-
+                # hand test said "waited, going on" for the 2.3-3.4 s after the person left)
                 desired, word = nominal, Word.EXECUTING
                 reasons |= Reason.WAITED
         if word is Word.EXECUTING and not self.plan_taught:
@@ -650,14 +654,15 @@ class Adapter:
         """Break a standoff: after ``patience`` s at rest for a hand that does not come
         (slow, and more than two margins away from the rest of the path, the person as
         they are now) the arm goes on, under the speed-and-separation monitor, until the
-        hand moves again or the motion ends. A hand resting on the path, or at the goal,
-        is waited for."""
+        hand moves again or the motion ends, past every replan that asks it to wait
+        (``Reason.WAITED`` says so). A hand resting on the path, or at the goal, is waited
+        for."""
         filt = self.predictor.filter
         if self._going_on:
             if filt.speed > 0.3:
                 self._going_on = False
             return self._going_on
-        if self.rate > STOP_FRACTION * self._nominal() or word not in (Word.STOPPED, Word.SLOWING, Word.HARD_STOP):
+        if self.rate > STOP_FRACTION * self._nominal() or word not in _WAITING_WORDS:
             self._stopped_since = None
             return False
         if self._stopped_since is None:

@@ -390,7 +390,8 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     marker's noise). The command stays near the plan it follows. The printed status
     changes at most 15 times while the hand is parked: a replan that found no safe
     deformation is said for 0.5 s (the UR5 in hybrid mode said "no safe deformation" and
-    did not 33 times in 6 s, the Panda in spatial 21; now 11 and 8)."""
+    did not 33 times in 6 s, the Panda in spatial 21; now 11 and 8). Once the person has
+    left, the status no longer says the arm goes on because it waited."""
     from armadapt.bench.obstacles import taught_motion
     from armadapt.output import limit_ratios
 
@@ -401,7 +402,7 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), mode, deformer_options={"clock": "modelled"},
                          repeat=False)
     rng = np.random.default_rng(0)
-    words, printed, qs, closest, behind = [], [], [], np.inf, 0.0
+    words, printed, qs, closest, behind, waited = [], [], [], np.inf, 0.0, []
     for k in range(1000):
         t = (k + 1) * 0.01
         parked = t < 6.0
@@ -409,6 +410,8 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
         cmd = adapter.step(t, sample)
         words.append(cmd.status.word)
         printed.append(str(cmd.status))
+        if Reason.WAITED in cmd.status.reasons:
+            waited.append(t)
         qs.append(cmd.q)
         planned = adapter.motions[adapter.motion].trajectory(adapter.weights, [cmd.phase])[0]
         behind = max(behind, float(np.abs(cmd.q - planned).max()))
@@ -429,6 +432,10 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     assert stops <= 1 and changes <= 10, during  # without the held cap: UR5 spatial and Kinova hybrid more
     assert sum(a != b for a, b in zip(printed[:600], printed[1:600])) <= 15, printed[:600]
     assert adapter.completed == 1
+    # "waited, going on" only while it overrides a wait: the forecast catches up with the
+    # person's leaving within 0.4 s (measured), and the status said it to the motion's
+    # end (2.3-3.4 s after the person left on the five arms)
+    assert not [t for t in waited if t > 6.5], waited
     assert closest > 0.02
     assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
 
