@@ -137,9 +137,10 @@ class Replanner:
 
 
 def _warm_forecast() -> None:
-    """Small forecasts of a person seen once (no goals yet) and of one with two learned
-    goals, thrown away: loads the compiled kernels of both (filter, belief, particles;
-    numba compiles each argument type, and a person without goals passes other arrays)."""
+    """Small forecasts of a person seen once (no goals yet), of one with two learned
+    goals and of one whose shoulder (and elbow) markers are seen, thrown away: loads the
+    compiled kernels of each (filter, belief, particles, the arm's chain; numba compiles
+    each argument type, and a person without goals passes other arrays)."""
     from .human.predictor import HumanPredictor
 
     newcomer = HumanPredictor()
@@ -152,3 +153,9 @@ def _warm_forecast() -> None:
         for j in range(40):
             person.observe(k * 2.0 + 0.4 + j * 0.01, np.asarray(point, dtype=float) + [0.0, 0.0, 0.005 * j])
     forecast(person.forecast_state(), 0.5, 0.05, 4, np.random.default_rng(0))
+    shoulder, elbow = np.array([0.9, 0.3, 0.6]), np.array([0.7, 0.2, 0.3])
+    for markers in ({"shoulder": shoulder}, {"shoulder": shoulder, "elbow": elbow}):  # the whole arm seen
+        seen = HumanPredictor()
+        for j in range(3):
+            seen.observe(j * 0.01, np.array([0.5, 0.0, 0.2 + 0.001 * j]), **markers)
+        forecast(seen.forecast_state(), 0.5, 0.05, 4, np.random.default_rng(0))

@@ -236,6 +236,22 @@ class ProcessWorker:
         late = waiting and now - self._waiting_since > late_after
         return Health(alive, self._failed, late)
 
+    def kernels_compiled_since_start(self, timeout: float = 5.0) -> list[str] | None:
+        """The compiled kernels that the worker specialised (compiled, or loaded from the
+        cache) after its warm-up: what made a replan wait for the compiler. Empty when the
+        warm-up covered everything; None if the worker cannot say. A diagnostic (it walks
+        the worker's heap), not for the control cycle."""
+        if self._closed or not self.process.is_alive():
+            return None
+        try:
+            self._conn.send(("kernels", None))
+            if not self._conn.poll(timeout):
+                return None
+            kind, payload = self._recv()
+        except (BrokenPipeError, OSError):
+            return None
+        return list(payload) if kind == "kernels" else None
+
     def inject(self, fault: str) -> None:
         """Test hook: make the worker ``"raise"`` on every request from now on, or ``"hang"``
         or ``"die"`` on the next one; ``None`` clears a fault."""
@@ -295,6 +311,7 @@ def _serve(conn, boxes: tuple, cpus=None) -> None:  # pragma: no cover
         samples = SampleRing.attach(boxes[3]) if boxes[3] is not None else None
         replanner = Replanner(**replanner_args)
         replanner.warm_up()  # the first request should not wait for the compiled kernels
+        warmed = kernel_specialisations()
     except Exception as exc:
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
@@ -307,6 +324,9 @@ def _serve(conn, boxes: tuple, cpus=None) -> None:  # pragma: no cover
                     kind, payload = conn.recv()
                     if kind == "stop":
                         return
+                    if kind == "kernels":
+                        conn.send(("kernels", grown_kernels(warmed)))
+                        continue
                     if kind == "predictor":
                         _learn(predictor, samples)  # everything sent before the question
                         conn.send(("predictor", pickle.dumps(predictor, protocol=pickle.HIGHEST_PROTOCOL)))
@@ -352,6 +372,21 @@ def _learn(predictor, samples: SampleRing, upto: int | None = None) -> None:  # 
             elbow, shoulder = row[4:7], row[7:10]
             predictor.observe(row[0], row[1:4], elbow=None if np.isposinf(elbow[0]) else elbow,
                               shoulder=None if np.isposinf(shoulder[0]) else shoulder)
+
+
+def kernel_specialisations() -> dict:
+    """Every numba dispatcher in this process and how many specialisations it has (a
+    read-only or strided array is another type to numba: one more specialisation)."""
+    import gc
+
+    from numba.core.registry import CPUDispatcher
+
+    return {k: len(k.overloads) for k in gc.get_objects() if isinstance(k, CPUDispatcher)}
+
+
+def grown_kernels(before: dict) -> list[str]:
+    """The qualified names of the dispatchers specialised since ``before`` (new ones too)."""
+    return sorted(k.py_func.__qualname__ for k, n in kernel_specialisations().items() if n > before.get(k, 0))
 
 
 def pin_to_cpus(cpus) -> frozenset[int]:

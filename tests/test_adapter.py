@@ -177,39 +177,53 @@ import gc, sys, numpy as np
 import armadapt as aa
 from numba.core.registry import CPUDispatcher
 from armadapt.scene import Scene
-robot, motions = aa.Robot.load("panda"), Scene.load("pick_place").load_motions()
-adapter = aa.Adapter(robot, motions, aa.HumanPredictor(), "hybrid", threaded=THREADED, block_on_handover=True)
-kernels = [o for o in gc.get_objects() if isinstance(o, CPUDispatcher)]
-before = {id(k): len(k.overloads) for k in kernels}
-parked = robot.tool_position(motions[0].mean([0.55])[0])  # on the path ahead
-parked = np.repeat(parked, 2)[::2]  # strided and read-only, as a driver's buffer may be
-parked.setflags(write=False)
-for k in range(700):  # 7 s at 100 Hz: moving, then parked on the path (stop, resume checks), then gone
-    t = (k + 1) * 0.01
-    hand = np.array([0.5, 0.15 * np.sin(k / 30.0), 0.35]) if k < 150 else (parked if k < 550 else
-                                                                              np.array([1.3, 0.0, 0.4]))
-    adapter.step(t, hand, shoulder=np.array([0.9, 0.3, 0.6]))
-adapter.close()
-print(" ".join(k.py_func.__qualname__ for k in kernels if len(k.overloads) > before[id(k)]) or "none")
+from armadapt.sim.human import SimulatedHuman
+from armadapt.sim.runner import human_params
+from armadapt.worker import grown_kernels, kernel_specialisations
+if __name__ == "__main__":
+    scene = Scene.load("pick_place")
+    robot, motions = aa.Robot.load("panda"), scene.load_motions()
+    adapter = aa.Adapter(robot, motions, aa.HumanPredictor(), "hybrid", threaded=THREADED,
+                         block_on_handover=True)
+    built = kernel_specialisations()
+    person = SimulatedHuman(scene.goals(), scene.human.task, human_params(scene), rng=1)
+    parked = robot.tool_position(motions[0].mean([0.55])[0])  # on the path ahead
+    parked = np.repeat(parked, 2)[::2]  # strided and read-only, as a driver's buffer may be
+    parked.setflags(write=False)
+    for k in range(1000):  # 10 s at 100 Hz: the shipped scene's person (deformations around
+        t = (k + 1) * 0.01  # them), moving, parked on the path (stop, resume checks), gone
+        hand = (person.observe(t) if k < 300 else np.array([0.5, 0.15 * np.sin(k / 30.0), 0.35]) if k < 450
+                else parked if k < 850 else np.array([1.3, 0.0, 0.4]))
+        adapter.step(t, hand, shoulder=np.array([0.9, 0.3, 0.6]))
+    print("control:", " ".join(grown_kernels(built)) or "none")
+    if THREADED:
+        print("worker:", " ".join(adapter._worker.kernels_compiled_since_start()) or "none")
+    adapter.close()
 """
 
 
 @pytest.mark.parametrize("threaded", [False, True])
-def test_no_kernel_is_compiled_or_loaded_after_the_adapter_is_built(threaded):
-    """Everything the control cycle (and an inline replanner) runs is compiled (or loaded
-    from the cache) while the Adapter is built, in a fresh interpreter where nothing else
-    ran first: a moving hand with a shoulder marker, then parked on the path (the stop,
-    the resume checks of the rest of the path), then gone, adds no specialisation to any
-    numba kernel (a read-only array is another type to numba; one compiled inside step
-    stalled it for seconds, and the resume check's first call loaded two kernels from
-    the cache inside a step: 11 ms)."""
+def test_no_kernel_is_compiled_or_loaded_after_the_adapter_is_built(threaded, tmp_path):
+    """Everything the control cycle, and the replanner inline or in its worker process
+    after the worker's warm-up, runs is compiled (or loaded from the cache) before the
+    first step, in a fresh interpreter where nothing else ran first: the shipped scene's
+    person (deformations around them), a moving hand with a shoulder marker, then parked
+    on the path (the stop, the resume checks of the rest of the path), then gone, adds no
+    specialisation to any numba kernel (a read-only array is another type to numba; one
+    compiled inside step stalled it for seconds, the resume check's first call loaded two
+    kernels from the cache inside a step: 11 ms, and a read-only plan compiled two
+    kernels again in the worker, 0.9 s into a replan: the worker was reported late)."""
     import subprocess
     import sys
 
-    script = FRESH_KERNELS.replace("THREADED", repr(threaded))
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    script = tmp_path / "fresh_kernels.py"  # a file: the worker process imports it again
+    script.write_text(FRESH_KERNELS.replace("THREADED", repr(threaded)))
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.strip().splitlines()[-1] == "none"
+    lines = done.stdout.strip().splitlines()
+    assert lines[-2 if threaded else -1] == "control: none", lines
+    if threaded:
+        assert lines[-1] == "worker: none", lines
 
 
 def test_a_rate_hovering_below_nominal_says_slowing_once(panda, motions):
