@@ -9,6 +9,7 @@ import armadapt as aa
 from armadapt.scene import Scene
 from armadapt.sim.human import SimulatedHuman
 from armadapt.sim.runner import human_params
+from armadapt.status import Reason, Word
 
 DT = 0.01
 
@@ -179,6 +180,7 @@ from numba.core.registry import CPUDispatcher
 from armadapt.scene import Scene
 from armadapt.sim.human import SimulatedHuman
 from armadapt.sim.runner import human_params
+from armadapt.status import Reason, Word
 from armadapt.worker import grown_kernels, kernel_specialisations
 if __name__ == "__main__":
     scene = Scene.load("pick_place")
@@ -315,3 +317,66 @@ def test_arrivals_are_measured_on_access_and_the_command_rests_at_each_end(panda
     for n, (*_, end) in enumerate(expected, start=1):
         rest = last_dwell[n]
         assert np.allclose(rest.q, end, atol=1e-9) and np.abs(rest.qd).max() < 1e-9
+
+
+def _person_between(near, far, seed=0, rounds=4):
+    """A predictor that has watched a person go back and forth between ``far`` and
+    ``near`` (resting 0.6 s at each, 0.5 s smooth reaches), ending at ``far``."""
+    person, t, rng = aa.HumanPredictor(), 0.0, np.random.default_rng(seed)
+    for _ in range(rounds):
+        for goal, nxt in ((far, near), (near, far)):
+            for _ in range(60):
+                t += 0.01
+                person.observe(t, goal + rng.normal(0.0, 0.002, 3))
+            for j in range(50):
+                t += 0.01
+                s = (j + 1) / 50
+                person.observe(t, goal + (nxt - goal) * (3 * s * s - 2 * s**3))
+    for _ in range(30):
+        t += 0.01
+        person.observe(t, far)
+    return person, t
+
+
+@pytest.mark.parametrize("arm", ["panda", "ur5"])
+@pytest.mark.parametrize("mode", ["temporal", "hybrid"])
+def test_a_standoff_with_a_hand_that_does_not_come_is_broken_a_hand_on_the_path_is_waited_for(arm, mode, panda):
+    """The person has gone back and forth between a spot on the arm's path and one beside
+    it (at least 0.25 m from the whole arm's path); now the hand rests beside it. The
+    forecast says it will come (its learned dwell is over), so the arm stops; it does
+    not come, and after its ``patience`` the arm goes on, saying so, finishes and keeps
+    its margin from the hand. The same hand
+    resting on the path is waited for: the arm never says it goes on, nor finishes."""
+    from armadapt.bench.obstacles import taught_motion
+
+    robot = panda if arm == "panda" else aa.Robot.load(arm)
+    promp = (aa.ProMP.load("scenes/pick_place/F_to_E.promp.json") if arm == "panda"
+             else taught_motion(robot, np.random.default_rng(5)))
+    mesh = robot.with_collision("mesh")
+    on_path = robot.tool_position(promp.mean([0.5])[0])
+    path = promp.mean(np.linspace(0.0, 1.0, 50))
+    side = np.cross(robot.tool_position(path[-1]) - robot.tool_position(path[0]), [0.0, 0.0, 1.0])
+    for off in np.arange(0.3, 0.8, 0.05):  # far enough beside the whole arm's path (mesh)
+        beside = on_path + off * side / np.linalg.norm(side)
+        if min(mesh.clearance(q, [beside], 0.0).min for q in path) > 0.25:
+            break
+    for rest, comes in ((beside, False), (on_path, True)):
+        person, t0 = _person_between(on_path, beside)
+        adapter = aa.Adapter(robot, promp, person, mode, deformer_options={"clock": "modelled"}, repeat=False)
+        rng = np.random.default_rng(1)
+        words, waited, closest = [], False, np.inf
+        for k in range(1200):
+            cmd = adapter.step(t0 + (k + 1) * 0.01, rest + rng.normal(0.0, 0.002, 3))
+            words.append(cmd.status.word)
+            waited |= Reason.WAITED in cmd.status.reasons
+            if k % 5 == 0:
+                closest = min(closest, mesh.clearance(cmd.q, [rest], 0.0).min)
+            if adapter.completed:
+                break
+        adapter.close()
+        assert Word.STOPPED in words or Word.HARD_STOP in words, (rest, words[::20])
+        assert closest > adapter.margin, closest
+        if comes:
+            assert not waited and adapter.completed == 0, words[::20]
+        else:
+            assert waited and adapter.completed == 1, words[::20]
