@@ -93,6 +93,7 @@ SLOW_FRACTION = 0.98  # of the nominal rate: below this (and not speeding up) th
 SLOWED_FRACTION = 0.99
 SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at rest moves again
 SSM_HOLD = 0.2  # s: the speed-and-separation cap is the lowest of this long (it follows a marker's noise)
+SSM_AHEAD = 8  # phases of the plan the monitor checks over the braking distance ahead
 # s: "no safe deformation" is said for this long after the last replan that found none. A
 # UR5 at rest beside a parked hand got "infeasible" and "deformed" in turn from replans
 # 50-150 ms apart, and its printed status changed 33 times in 6 s (now 11)
@@ -288,6 +289,8 @@ class Adapter:
         self._a_lim = HEADROOM * np.asarray(robot.acceleration_limit, dtype=float)
         self._j_lim = HEADROOM * np.asarray(robot.jerk_limit, dtype=float)
         self._displacement = np.ascontiguousarray(robot.displacement_bound, dtype=float)
+        self._lever = np.ascontiguousarray(self._displacement.max(axis=0))  # m per rad, any point of the arm
+        self._ahead_steps = np.arange(1, SSM_AHEAD + 1) / SSM_AHEAD
         self._phase_otg = ruckig.Ruckig(1, 1e-3)  # each cycle sets its own period
         self._phase_in, self._phase_out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
         self._phase_in.control_interface = ruckig.ControlInterface.Velocity
@@ -317,6 +320,7 @@ class Adapter:
         self._closed = False
         self._person: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._rest_clearance: _RestClearance | None = None
+        self._ahead: tuple | None = None  # the monitor's look-ahead (_first_unsafe_phase)
         self._ssm_hold = MinHold(SSM_HOLD)
         self._warm_up()
 
@@ -331,6 +335,8 @@ class Adapter:
         # call loaded two kernels inside a step: 11 ms)
         rest = self._plan_positions(span(0.5, 16))
         self.robot.capsule_clearance.separation(rest, np.full((1, 3), 1e3), np.full(1, 0.05))
+        self.robot.capsule_clearance.first_nearer(rest, np.ascontiguousarray(rest[0]), self._lever, 0.0, 1.0,
+                                                  np.zeros((1, 3)), np.zeros(1))  # the monitor's look-ahead
         promp.pass_through(0.0, rest[-1], np.zeros(promp.n_joints))  # a motion joined to where the last ended
         checks.all_finite(self.weights)  # a plan handed over
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
@@ -717,7 +723,49 @@ class Adapter:
         # an arm at rest moves again only once the person is SSM_RESUME beyond what stopped
         # it: a marker's noise around the margin is no reason to go, stop and go again
         keep = self.margin + (SSM_RESUME if self._word_state is Word.STOPPED else 0.0)
-        return self.ssm.approach_rate_cap(now.separation, human, now.approach, now.a_z, now.j_z, keep)
+        cap = self.ssm.approach_rate_cap(now.separation, human, now.approach, now.a_z, now.j_z, keep)
+        if cap > 0.0:
+            cap = min(cap, self._ssm_ahead_cap(now, max(keep, self.ssm.intrusion), human, self.ssm.reaction_time))
+        return cap
+
+    def _ssm_ahead_cap(self, now: _PlanNow, keep: float, human: float, t_r: float) -> float:
+        """The monitor's cap from the plan ahead: the largest phase rate ``r`` from which
+        the phase, braking as hard as its limits allow after the reaction time ``T_r``,
+        comes to rest before ``z_u``, the first of ``SSM_AHEAD`` phases over the braking
+        distance from the nominal rate where the plan comes nearer the person (held where
+        they are now) than ``keep`` plus what they cover toward the arm during the stop,
+        and nearer than it is now::
+
+            r T_r + r^2 / (2 a) + r a / (2 j) <= z_u - z
+
+        The approach cap takes the path's approach at the current phase as constant over
+        the stop; a path that turns toward the person does not keep it (an SO-101's grew
+        twentyfold within 0.06 of phase, and it stopped 5.4 cm inside its margin)."""
+        a, j = now.a_z, now.j_z
+        b = t_r + a / (2.0 * j)
+        z_u = self._first_unsafe_phase(now, a, b, keep + max(human, 0.0) * (t_r + self.rate / a + a / j))
+        if z_u is None:
+            return math.inf
+        room = max(z_u - self.phase, 0.0)
+        return a * (-b + math.sqrt(b * b + 2.0 * room / a))
+
+    def _first_unsafe_phase(self, now: _PlanNow, a: float, b: float, threshold: float) -> float | None:
+        """``z_u`` of :meth:`_ssm_ahead_cap` (None: none ahead), found once per plan, motion
+        and motion-capture frame; configurations that the lever arms prove far enough are
+        not computed (:meth:`CapsuleClearance.first_nearer`)."""
+        person = self._person_spheres()
+        last = self._ahead
+        if last is not None and last[0] is self.weights and last[1] is person and last[2] == self.motion:
+            return last[3]
+        nominal = self._nominal()
+        reach = nominal * b + nominal * nominal / (2.0 * a)  # the braking distance from the nominal rate
+        phases = np.minimum(self.phase + reach * self._ahead_steps, 1.0)
+        centres, radii, _ = person
+        k = self.robot.capsule_clearance.first_nearer(self._plan_positions(phases), now.state[0], self._lever,
+                                                      now.separation, threshold, centres, radii)
+        z_u = float(phases[k]) if k >= 0 else None
+        self._ahead = (self.weights, person, self.motion, z_u)
+        return z_u
 
     def _person_spheres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The person now as spheres (centres (n, 3), radii (n,)) and the share of the

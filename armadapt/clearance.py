@@ -259,13 +259,32 @@ class CapsuleClearance:
         """Smallest distance (m) between the arm at any of the configurations ``q`` (K, nq)
         and spheres (n, 3) of ``radii`` (n,) (a control loop's fast path, as
         :meth:`approach`: no validation; finite float arrays)."""
+        return float(self.separations(q, centres, radii).min())
+
+    def separations(self, q: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """(K,): the smallest distance (m) between the arm at each configuration ``q[k]``
+        (K, nq) and spheres (n, 3) of ``radii`` (n,) (the fast path of :meth:`separation`)."""
         ch = self.chain
-        rots = np.empty((ch.n_joints, 3, 3))
-        origins = np.empty((ch.n_joints, 3))
-        return float(_separation(np.array(q, dtype=float, order="C", ndmin=2), ch.parent, ch.rot, ch.trans, ch.axis,
-                                 ch.kind, ch.q_index, self.prim_a, self.prim_b, self.prim_r, self.prim_joint,
-                                 np.array(centres, dtype=float, order="C"), np.array(radii, dtype=float), rots,
-                                 origins))
+        qs = np.array(q, dtype=float, order="C", ndmin=2)
+        out = np.empty(len(qs))
+        _separations(qs, ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index, self.prim_a, self.prim_b,
+                     self.prim_r, self.prim_joint, np.array(centres, dtype=float, order="C"),
+                     np.array(radii, dtype=float), np.empty((ch.n_joints, 3, 3)), np.empty((ch.n_joints, 3)), out)
+        return out
+
+    def first_nearer(self, qs: np.ndarray, q_now: np.ndarray, lever: np.ndarray, separation: float,
+                     threshold: float, centres: np.ndarray, radii: np.ndarray) -> int:
+        """The first ``k`` whose configuration ``qs[k]`` (K, nq) is nearer the spheres
+        (n, 3) of ``radii`` (n,) than both ``threshold`` and ``separation`` (m), -1 if none.
+        A configuration whose joints moved from ``q_now`` by ``dq`` with
+        ``sum_i lever_i |dq_i| <= separation - threshold`` cannot be (no point of the arm
+        moved farther: ``lever`` as :attr:`Robot.displacement_bound`, m per rad) and is not
+        computed. The speed-and-separation monitor's look-ahead: a control loop's fast path
+        (no validation; float, C-contiguous, writable arrays)."""
+        ch = self.chain
+        return int(_first_nearer(qs, q_now, lever, float(separation), float(threshold), ch.parent, ch.rot, ch.trans,
+                                 ch.axis, ch.kind, ch.q_index, self.prim_a, self.prim_b, self.prim_r, self.prim_joint,
+                                 centres, radii, np.empty((ch.n_joints, 3, 3)), np.empty((ch.n_joints, 3))))
 
     def masked_separation(self, q: np.ndarray, group: np.ndarray, centres: np.ndarray, radii: np.ndarray,
                           bodies: np.ndarray) -> np.ndarray:
@@ -591,17 +610,33 @@ def _approach(q, dq, step, parent, rot, trans, axis, kind, q_index, prim_a, prim
 
 
 @numba.njit(cache=True, nogil=True)
-def _separation(qs, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint, centres, radii,
-                rots, origins):  # pragma: no cover - compiled
-    """Smallest capsule-sphere distance over configurations ``qs`` (K, nq) (see
-    CapsuleClearance.separation)."""
+def _separations(qs, parent, rot, trans, axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint, centres, radii,
+                 rots, origins, out):  # pragma: no cover - compiled
+    """``out[k]``: the smallest capsule-sphere distance of configuration ``qs[k]`` (see
+    CapsuleClearance.separations)."""
     motion, local = np.empty((3, 3)), np.empty((3, 3))
-    best = np.inf
     for k in range(qs.shape[0]):
         fk_one(qs[k], parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
-        best = min(best, _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii, 0,
-                                       prim_r.shape[0])[0])
-    return best
+        out[k] = _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii, 0,
+                               prim_r.shape[0])[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_nearer(qs, q_now, lever, separation, threshold, parent, rot, trans, axis, kind, q_index, prim_a, prim_b,
+                  prim_r, prim_joint, centres, radii, rots, origins):  # pragma: no cover - compiled
+    """See CapsuleClearance.first_nearer."""
+    motion, local = np.empty((3, 3)), np.empty((3, 3))
+    for k in range(qs.shape[0]):
+        moved = 0.0
+        for i in range(qs.shape[1]):
+            moved += lever[i] * abs(qs[k, i] - q_now[i])
+        if separation - moved >= threshold:
+            continue
+        fk_one(qs[k], parent, rot, trans, axis, kind, q_index, rots, origins, motion, local)
+        d = _closest_pair(rots, origins, prim_a, prim_b, prim_r, prim_joint, centres, radii, 0, prim_r.shape[0])[0]
+        if d < threshold and d < separation:
+            return k
+    return -1
 
 
 @numba.njit(cache=True, nogil=True)

@@ -44,20 +44,22 @@ def test_capsule_kernel_matches_coal(robots, name):
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_separation_along_configurations_matches_coal(robots, name):
-    """The control loop's lean separation (the rest of a path against the person) is the
-    smallest of Coal's capsule-sphere distances over every configuration."""
+    """The control loop's lean separations (the plan ahead, the rest of a path against
+    the person) are Coal's smallest capsule-sphere distance of each configuration, and
+    the separation the smallest of them."""
     robot = robots[name]
     rng = np.random.default_rng(4)
     cc = robot.capsule_clearance
     for _ in range(4):
         qs = rng.uniform(robot.lower, robot.upper, (6, robot.nq))
         centres, radii = spheres_near_arm(robot, qs[-1], 3, rng, spread=0.4)  # near the last one
-        best = np.inf
+        each = []
         for q in qs:
             a, b = cc.world_segments(q)
-            best = min(best, min(coal_capsule_sphere(cc, a, b, p, centres[s], radii[s])
-                                 for p in range(len(a)) for s in range(len(radii))))
-        assert cc.separation(qs, centres, radii) == pytest.approx(best, abs=1e-9)
+            each.append(min(coal_capsule_sphere(cc, a, b, p, centres[s], radii[s])
+                            for p in range(len(a)) for s in range(len(radii))))
+        assert cc.separations(qs, centres, radii) == pytest.approx(each, abs=1e-9)
+        assert cc.separation(qs, centres, radii) == pytest.approx(min(each), abs=1e-9)
 
 
 @pytest.mark.parametrize("name", ROBOTS)

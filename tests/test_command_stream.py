@@ -524,6 +524,32 @@ def test_a_sharp_detour_on_an_so101_keeps_the_command_inside_its_limits():
 
 
 @pytest.mark.parametrize("rate", [100.0, 1000.0])
+def test_the_monitor_stops_before_the_margin_on_a_path_that_turns_toward_the_hand(rate):
+    """An SO-101 (40 cm of reach) beside a parked hand, in spatial mode with no safe
+    deformation: only the speed-and-separation monitor keeps the margin. Where the path
+    turns toward the hand, the approach per unit phase grows twentyfold within 0.06 of
+    phase; a monitor that took the approach as it is now stopped the arm 5.4 cm inside
+    its 10 cm margin at 1 kHz. Checking the plan over the braking distance ahead, it
+    stops at the margin (capsule model, against the true hand; the marker is noisy)."""
+    from armadapt.bench.obstacles import taught_motion
+
+    robot = aa.Robot.from_urdf(ERD + "so_arm_description/urdf/so101.urdf")
+    promp = taught_motion(robot, np.random.default_rng(5))
+    hand = robot.tool_position(promp.mean([0.5])[0]) + [0.0, 0.0, -0.05]
+    adapter = aa.Adapter(robot, promp, aa.HumanPredictor(), "spatial", deformer_options={"clock": "modelled"},
+                         repeat=False)
+    rng, every, closest, moved = np.random.default_rng(0), int(round(rate / 100.0)), np.inf, 0.0
+    for k in range(int(6.0 * rate)):
+        sample = hand + rng.normal(0.0, 0.003, 3) if k % every == 0 else None
+        cmd = adapter.step((k + 1) / rate, sample)
+        closest = min(closest, robot.capsule_clearance.separation(cmd.q, hand[None], np.zeros(1)))
+        moved = max(moved, cmd.phase)
+    adapter.close()
+    assert moved > 0.3  # it went on where it could
+    assert closest > adapter.margin - 0.005, closest
+
+
+@pytest.mark.parametrize("rate", [100.0, 1000.0])
 def test_a_command_behind_a_moving_target_closes_in_without_backing_off(panda, rate):
     """A target swinging at 60 % of the velocity limits or 40 % of the acceleration
     limits (whichever is less), the command starting 2 mrad behind it, and a plan
