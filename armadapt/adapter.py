@@ -66,6 +66,7 @@ from . import checks
 from .adapt.path import span
 from .adapt.ssm import MinHold, SpeedSeparationMonitor
 from .basis import joint_state_at, positions_at
+from .clearance import _first_nearer
 from .errors import ArmadaptError, InputError
 from .human.kalman import HandFilter
 from .obstacle import ObstacleSet
@@ -291,6 +292,9 @@ class Adapter:
         self._displacement = np.ascontiguousarray(robot.displacement_bound, dtype=float)
         self._lever = np.ascontiguousarray(self._displacement.max(axis=0))  # m per rad, any point of the arm
         self._ahead_steps = np.arange(1, SSM_AHEAD + 1) / SSM_AHEAD
+        n_frames = robot.capsule_clearance.chain.n_joints
+        self._ahead_scratch = (np.empty(SSM_AHEAD), np.empty((SSM_AHEAD, robot.nq)), np.empty((n_frames, 3, 3)),
+                               np.empty((n_frames, 3)))  # phases, configurations, the chain's frames
         self._phase_otg = ruckig.Ruckig(1, 1e-3)  # each cycle sets its own period
         self._phase_in, self._phase_out = ruckig.InputParameter(1), ruckig.OutputParameter(1)
         self._phase_in.control_interface = ruckig.ControlInterface.Velocity
@@ -335,8 +339,13 @@ class Adapter:
         # call loaded two kernels inside a step: 11 ms)
         rest = self._plan_positions(span(0.5, 16))
         self.robot.capsule_clearance.separation(rest, np.full((1, 3), 1e3), np.full(1, 0.05))
-        self.robot.capsule_clearance.first_nearer(rest, np.ascontiguousarray(rest[0]), self._lever, 0.0, 1.0,
-                                                  np.zeros((1, 3)), np.zeros(1))  # the monitor's look-ahead
+        cc, ch = self.robot.capsule_clearance, self.robot.capsule_clearance.chain
+        phases, qs, rots, origins = self._ahead_scratch
+        _first_unsafe(self.weights.reshape(promp.n_joints, promp.n_basis), promp.basis.centers,
+                      float(promp.basis.width), 0.5, 0.1, self._ahead_steps, np.ascontiguousarray(rest[0]),
+                      self._lever, 0.0, 1.0, ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index, cc.prim_a,
+                      cc.prim_b, cc.prim_r, cc.prim_joint, np.zeros((1, 3)), np.zeros(1), phases, qs, rots,
+                      origins)  # the monitor's look-ahead
         promp.pass_through(0.0, rest[-1], np.zeros(promp.n_joints))  # a motion joined to where the last ended
         checks.all_finite(self.weights)  # a plan handed over
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
@@ -759,11 +768,15 @@ class Adapter:
             return last[3]
         nominal = self._nominal()
         reach = nominal * b + nominal * nominal / (2.0 * a)  # the braking distance from the nominal rate
-        phases = np.minimum(self.phase + reach * self._ahead_steps, 1.0)
+        promp, cc, ch = self.motions[self.motion], self.robot.capsule_clearance, self.robot.capsule_clearance.chain
         centres, radii, _ = person
-        k = self.robot.capsule_clearance.first_nearer(self._plan_positions(phases), now.state[0], self._lever,
-                                                      now.separation, threshold, centres, radii)
-        z_u = float(phases[k]) if k >= 0 else None
+        phases, qs, rots, origins = self._ahead_scratch
+        found = _first_unsafe(self.weights.reshape(promp.n_joints, promp.n_basis), promp.basis.centers,
+                              float(promp.basis.width), self.phase, reach, self._ahead_steps, now.state[0],
+                              self._lever, now.separation, threshold, ch.parent, ch.rot, ch.trans, ch.axis, ch.kind,
+                              ch.q_index, cc.prim_a, cc.prim_b, cc.prim_r, cc.prim_joint, centres, radii, phases, qs,
+                              rots, origins)
+        z_u = found if found >= 0.0 else None
         self._ahead = (self.weights, person, self.motion, z_u)
         return z_u
 
@@ -963,6 +976,21 @@ def _plan_state(weights, n_joints, centers, h, z, rate, v_lim, a_lim, j_lim,
             acc += displacement[p, i] * dq[i]
         path_speed = max(path_speed, acc)
     return state, (v_cap, a_z, j_z, path_speed)
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_unsafe(wm, centers, h, phase, reach, steps, q_now, lever, separation, threshold, parent, rot, trans,
+                  axis, kind, q_index, prim_a, prim_b, prim_r, prim_joint, centres, radii, phases, qs, rots,
+                  origins):  # pragma: no cover - compiled
+    """The first of the phases ``phase + reach * steps`` (at most 1) where the plan ``wm``
+    comes nearer the spheres than ``threshold`` and ``separation`` (-1.0: none), in one
+    call (:meth:`CapsuleClearance.first_nearer` of the plan's configurations there)."""
+    for k in range(steps.shape[0]):
+        phases[k] = min(phase + reach * steps[k], 1.0)
+    positions_at(wm, centers, h, phases, qs)
+    k = _first_nearer(qs, q_now, lever, separation, threshold, parent, rot, trans, axis, kind, q_index, prim_a,
+                      prim_b, prim_r, prim_joint, centres, radii, rots, origins)
+    return phases[k] if k >= 0 else -1.0
 
 
 @numba.njit(cache=True, nogil=True)

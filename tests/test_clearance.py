@@ -63,6 +63,32 @@ def test_separation_along_configurations_matches_coal(robots, name):
 
 
 @pytest.mark.parametrize("name", ROBOTS)
+def test_the_monitors_look_ahead_finds_the_first_nearer_configuration(robots, name):
+    """``first_nearer`` (the speed-and-separation look-ahead) is the first configuration
+    whose separation is below both the threshold and the separation now, by brute force
+    over every configuration; the lever-arm bound it uses to skip configurations never
+    changes the answer (paths from a configuration, small and large steps, spheres near
+    and far)."""
+    robot = robots[name]
+    rng = np.random.default_rng(7)
+    cc = robot.capsule_clearance
+    lever = np.ascontiguousarray(robot.displacement_bound.max(axis=0))
+    for _ in range(40):
+        q_now = rng.uniform(robot.lower, robot.upper)
+        step = rng.choice([0.01, 0.05, 0.3])
+        qs = np.ascontiguousarray(q_now + np.cumsum(rng.normal(0.0, step, (8, robot.nq)), axis=0))
+        centres, radii = spheres_near_arm(robot, qs[rng.integers(8)], 2, rng, spread=rng.choice([0.1, 0.4]))
+        centres, radii = np.ascontiguousarray(centres), np.ascontiguousarray(radii)
+        now = cc.separation(q_now, centres, radii)
+        threshold = float(rng.uniform(0.0, 0.4))
+        each = cc.separations(qs, centres, radii)
+        assert np.all(each >= now - np.abs(qs - q_now) @ lever - 1e-12)  # the bound it skips by
+        nearer = np.flatnonzero((each < threshold) & (each < now))
+        expected = int(nearer[0]) if len(nearer) else -1
+        assert cc.first_nearer(qs, np.ascontiguousarray(q_now), lever, now, threshold, centres, radii) == expected
+
+
+@pytest.mark.parametrize("name", ROBOTS)
 def test_masked_separation_matches_coal_body_by_body(robots, name):
     """The start ranking's lean separation: per configuration, the smallest of Coal's
     distances between the bodies its group asks for and that group's spheres (inf when it
