@@ -26,6 +26,11 @@ covering ``B = r^2/(2a) + r a/(2j)`` of phase, so::
 
 a quadratic in ``r``; the cap is its root at ``S_p = d``. An adapter passes its margin
 as the clearance to keep in place of ``C``.
+
+``s`` is the approach at the current phase; a path that turns toward the person over
+the stop approaches faster than that. The adapter therefore also checks its plan at a
+few phases over the braking distance ahead and stops before the first one that comes
+nearer the person than the margin (``Adapter._ssm_ahead_cap``).
 """
 
 from __future__ import annotations
