@@ -618,7 +618,11 @@ class Adapter:
         if self.schedule is not None:
             desired = self.schedule.rate_at(self.phase, self._t)
             word = _SCHEDULE_WORDS.get(self.schedule.status, Word.EXECUTING)
-            if word is Word.STOPPED:
+            if word is Word.STOPPED or (word in _WAITING_WORDS and self.rate < MOVE_FRACTION * nominal):
+                # nearly at rest, a slow-down or hard stop comes to rest: following its
+                # profile, a Panda crept on at 1.2 % of its rate for 2 s after a hard stop
+                # (each replan put the stop phase at the hand-over's, a little ahead), and
+                # its patience with a hand that did not come only began after that
                 desired = 0.0
             if self.schedule.z_stop is not None and word in (Word.SLOWING, Word.STOPPED, Word.HARD_STOP):
                 # slowing never speeds the arm up (the plan assumed it faster than it is), and

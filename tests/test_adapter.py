@@ -345,8 +345,10 @@ def test_a_standoff_with_a_hand_that_does_not_come_is_broken_a_hand_on_the_path_
     it (at least 0.25 m from the whole arm's path); now the hand rests beside it. The
     forecast says it will come (its learned dwell is over), so the arm stops; it does
     not come, and after its ``patience`` the arm goes on, saying so, finishes and keeps
-    its margin from the hand. The same hand
-    resting on the path is waited for: the arm never says it goes on, nor finishes."""
+    its margin from the hand. The same hand resting on the path is waited for in
+    temporal mode: the arm never says it goes on, nor finishes; in hybrid mode it may
+    pass along a deformation whose rest keeps two margins from the hand (the UR5 does),
+    and keeps its margin."""
     from armadapt.bench.obstacles import taught_motion
 
     robot = panda if arm == "panda" else aa.Robot.load(arm)
@@ -376,7 +378,34 @@ def test_a_standoff_with_a_hand_that_does_not_come_is_broken_a_hand_on_the_path_
         adapter.close()
         assert Word.STOPPED in words or Word.HARD_STOP in words, (rest, words[::20])
         assert closest > adapter.margin, closest
-        if comes:
+        if comes and mode == "temporal":  # its path cannot leave the hand
             assert not waited and adapter.completed == 0, words[::20]
-        else:
+        elif not comes:
             assert waited and adapter.completed == 1, words[::20]
+
+
+def test_a_stop_comes_to_rest_instead_of_creeping(panda):
+    """The standoff's Panda, the hand resting 0.4 m beside the path: a hard stop once
+    left the arm creeping at 1.2 % of its rate for 2 s (each replan put the stop phase at
+    the hand-over's, a little ahead, and the profile held the rate it had), saying
+    "hard_stop", and its patience began only after that. Nearly at rest, it comes to
+    rest: no 0.3 s of slowing or stopping hard between rest and 5 % of the rate."""
+    from armadapt.adapter import MOVE_FRACTION, STOP_FRACTION
+
+    promp = aa.ProMP.load("scenes/pick_place/F_to_E.promp.json")
+    on_path = panda.tool_position(promp.mean([0.5])[0])
+    ends = promp.mean([0.0, 1.0])
+    side = np.cross(panda.tool_position(ends[1]) - panda.tool_position(ends[0]), [0.0, 0.0, 1.0])
+    beside = on_path + 0.4 * side / np.linalg.norm(side)
+    person, t0 = _person_between(on_path, beside)
+    adapter = aa.Adapter(panda, promp, person, "temporal", repeat=False)
+    nominal = 1.0 / promp.duration
+    rng, creeping, longest, stopped = np.random.default_rng(1), 0, 0, False
+    for k in range(800):
+        cmd = adapter.step(t0 + (k + 1) * 0.01, beside + rng.normal(0.0, 0.002, 3))
+        braking = cmd.status.word in (Word.HARD_STOP, Word.SLOWING)
+        creeping = creeping + 1 if braking and STOP_FRACTION * nominal < adapter.rate < MOVE_FRACTION * nominal else 0
+        longest = max(longest, creeping)
+        stopped |= cmd.status.word is Word.STOPPED
+    adapter.close()
+    assert stopped and longest < 30, longest
