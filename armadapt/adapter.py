@@ -95,6 +95,7 @@ SLOWED_FRACTION = 0.99
 SSM_RESUME = 0.02  # m beyond the margin the person must be before an arm at rest moves again
 SSM_HOLD = 0.2  # s: the speed-and-separation cap is the lowest of this long (it follows a marker's noise)
 SSM_AHEAD = 8  # phases of the plan the monitor checks over the braking distance ahead
+CLOCK_JITTER = 0.05  # of the shortest step: a step this far off its whole multiples is a jittering clock
 # s: "no safe deformation" is said for this long after the last replan that found none. A
 # UR5 at rest beside a parked hand got "infeasible" and "deformed" in turn from replans
 # 50-150 ms apart, and its printed status changed 33 times in 6 s (now 11)
@@ -325,6 +326,7 @@ class Adapter:
         self._person: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._rest_clearance: _RestClearance | None = None
         self._ahead: tuple | None = None  # the monitor's look-ahead (_first_unsafe_phase)
+        self._shortest_step, self._clock_warned = math.inf, False  # _watch_clock
         self._ssm_hold = MinHold(SSM_HOLD)
         self._warm_up()
 
@@ -405,7 +407,15 @@ class Adapter:
         """One control cycle at time ``t`` (s): ``hand`` (3,) is a new wrist marker sample
         (NaN: lost; None: no new sample this cycle), ``elbow`` and ``shoulder`` the same
         arm's markers of that motion-capture frame where they are tracked; returns the
-        command for time ``t``."""
+        command for time ``t``.
+
+        ``t`` is the controller's clock, the time the robot executes the command at (the
+        cycle count times the period, or libfranka's summed ``period``), not the wall
+        clock of the loop: the command stream keeps its limits in the times it is given,
+        and a controller that differences what it receives at its own fixed period sees a
+        clock's jitter as steps (a ±10 % wall-clock jitter at 1 kHz: 38 times the Panda's
+        acceleration limit). Steps that are not whole multiples of the shortest one are
+        logged as a warning, once."""
         if self._closed:
             raise ArmadaptError(_CLOSED)
         t = self._check_time(t)
@@ -420,6 +430,7 @@ class Adapter:
             self._worker.poll()
         dt = t - self._t
         self.time = t
+        self._watch_clock(dt)
         if self.done:
             return self._emit(dt, Word.DONE, Reason.NONE)
         if self.dwell_until is not None:
@@ -467,6 +478,21 @@ class Adapter:
         if self.time is None:
             raise ArmadaptError("the adapter has not started: call step or start first")
         return self.time
+
+    def _watch_clock(self, dt: float) -> None:
+        """Warn once if the times given to :meth:`step` jitter: a step that is not within
+        ``CLOCK_JITTER`` of a whole multiple of the shortest step so far (a lost packet's
+        double period is no jitter)."""
+        if self._clock_warned or dt <= 0.0:
+            return
+        shortest = self._shortest_step = min(self._shortest_step, dt)
+        multiple = dt / shortest
+        if abs(multiple - round(multiple)) > CLOCK_JITTER:
+            self._clock_warned = True
+            log.warning("the times given to step jitter (a step of %.3f ms after one of %.3f ms): pass the "
+                        "controller's clock (cycles times the period), not the loop's wall clock; a controller "
+                        "that differences the commands at a fixed period sees the jitter as steps", 1e3 * dt,
+                        1e3 * shortest)
 
     def _check_time(self, t) -> float:
         try:

@@ -672,3 +672,26 @@ def test_other_arms_command_streams_keep_every_limit(arm, mode, rate, seed, lose
     adapter.close()
     assert_stream_ok(robot, cmds, dt)
     assert not any(Reason.LIMITED in c.status.reasons for c in cmds)
+
+
+def test_a_jittering_clock_is_warned_of_a_lost_packet_is_not(panda, motions, caplog):
+    """The command stream keeps its limits in the times step is given; a controller that
+    differences at its own fixed period sees a wall clock's jitter as steps (±10 % at
+    1 kHz: 38 times the Panda's acceleration limit by 1 ms differences, measured). Such
+    times are warned of, once; a controller clock that skips a cycle (libfranka's period
+    of 2 ms after a lost packet) is not."""
+    def run(times):
+        adapter = aa.Adapter(panda, motions, aa.HumanPredictor(), "temporal")
+        with caplog.at_level("WARNING", logger="armadapt.adapter"):
+            caplog.clear()
+            for k, t in enumerate(times):
+                adapter.step(t, [1.5, 0.0, 0.4] if k % 10 == 0 else None)
+        adapter.close()
+        return [r for r in caplog.records if "jitter" in r.getMessage()]
+
+    steps = np.full(600, 1e-3)
+    steps[[100, 250, 251, 400]] = [2e-3, 2e-3, 3e-3, 2e-3]  # lost packets
+    assert run(np.cumsum(steps)) == []
+    jitter = 1e-3 * (1.0 + 0.1 * np.random.default_rng(0).uniform(-1.0, 1.0, 600))
+    warned = run(np.cumsum(jitter))
+    assert len(warned) == 1 and "controller's clock" in warned[0].getMessage()
