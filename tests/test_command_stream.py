@@ -432,9 +432,9 @@ def test_other_arms_stop_once_for_a_parked_hand_and_go_on_when_it_leaves(arm, mo
     assert stops <= 1 and changes <= 10, during  # without the held cap: UR5 spatial and Kinova hybrid more
     assert sum(a != b for a, b in zip(printed[:600], printed[1:600])) <= 15, printed[:600]
     assert adapter.completed == 1
-    # "waited, going on" only while it overrides a wait: the forecast catches up with the
-    # person's leaving within 0.4 s (measured), and the status said it to the motion's
-    # end (2.3-3.4 s after the person left on the five arms)
+    # "waited, going on" only while it overrides a wait: the replans ask for one until the
+    # path has been clear for the scaler's resume_after (0.3 s; 0.4 s measured), and the
+    # status said it to the motion's end (2.3-3.4 s after the person left on the five arms)
     assert not [t for t in waited if t > 6.5], waited
     assert closest > 0.02
     assert max(limit_ratios(robot, np.array(qs), 0.01).values()) <= 1.0
