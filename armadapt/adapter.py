@@ -321,6 +321,8 @@ class Adapter:
         self._word_state = Word.EXECUTING
         self._stopped_since: float | None = None
         self._going_on = False
+        self._going_on_basis = np.zeros((0, 3))  # the person's spheres the standoff was answered for
+        self._going_on_seen: tuple | None = None  # the person's spheres last compared with it
         self._now: _PlanNow | None = None
         self._closed = False
         self._person: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -699,13 +701,19 @@ class Adapter:
         """Break a standoff: after ``patience`` s at rest for a hand that does not come
         (slow, and more than two margins away from the rest of the path, the person as
         they are now) the arm goes on, under the speed-and-separation monitor, until the
-        hand moves again or the motion ends, past every replan that asks it to wait
+        hand moves fast again, the rest of the path is no longer clear of the person (asked
+        again for each half margin the person moved since the last answer) or the motion
+        ends, past every replan that asks it to wait
         (``Reason.WAITED`` says so). A hand resting on the path, or at the goal, is waited
-        for."""
+        for. (Asked once only, a Panda went on with "waited" while the hand slid slowly
+        onto the rest of its path.)"""
         filt = self.predictor.filter
         if self._going_on:
             if filt.speed > 0.3:
                 self._going_on = False
+            elif self._going_on_changed():
+                self._going_on = self._rest_of_path_clear(2.0 * self.margin)
+                self._going_on_basis = self._person_spheres()[0].copy()
             return self._going_on
         if self.rate > STOP_FRACTION * self._nominal() or word not in _WAITING_WORDS:
             self._stopped_since = None
@@ -716,7 +724,23 @@ class Adapter:
         if self._t - self._stopped_since < self.patience or not filt.initialized or filt.speed > 0.15:
             return False
         self._going_on = self._rest_of_path_clear(2.0 * self.margin)
+        self._going_on_basis = self._person_spheres()[0].copy()
         return self._going_on
+
+    def _going_on_changed(self) -> bool:
+        """Whether the person moved since the standoff's answer: a sphere of them by more
+        than half a margin (looked at once per motion-capture frame). A new plan alone
+        does not ask again: a deformation keeps the margin on its own, and asked for each
+        one, a UR10 in hybrid mode beside a parked hand went on, stopped and went on as
+        the replans' deformations passed nearer and farther than two margins."""
+        centres = self._going_on_basis
+        person = self._person_spheres()
+        if person is self._going_on_seen:
+            return False
+        self._going_on_seen = person
+        now = person[0]
+        return now.shape != centres.shape or float(np.max(np.sum((now - centres) ** 2, axis=1))) > (
+            0.5 * self.margin) ** 2
 
     def _rest_of_path_clear(self, threshold: float, samples: int = 16) -> bool:
         """Whether the rest of the plan (``samples`` phases up to its end) is farther than

@@ -409,3 +409,36 @@ def test_a_stop_comes_to_rest_instead_of_creeping(panda):
         stopped |= cmd.status.word is Word.STOPPED
     adapter.close()
     assert stopped and longest < 30, longest
+
+
+def test_an_arm_that_went_on_stops_waiting_it_out_once_the_hand_comes_near_its_path(panda):
+    """A standoff broken (the hand rested 0.4 m beside the path at 70 % of it, the arm
+    went on), then the hand slides at 0.2 m/s toward the path ahead. Once it is within two
+    margins of the rest of the path the standoff's answer no longer holds, and the replans'
+    stops are obeyed again: "waited, going on" is never said with the hand nearer the rest
+    of the path than 1.5 margins (the answer is asked again for every half margin the
+    person moves). Asked once only, a Panda went on past a hard stop with the hand 0.13 m
+    from its path, saying "waited", and stopped only for the monitor, 0.16 of phase later."""
+    promp = aa.ProMP.load("scenes/pick_place/F_to_E.promp.json")
+    on_path = panda.tool_position(promp.mean([0.7])[0])
+    ends = promp.mean([0.0, 1.0])
+    side = np.cross(panda.tool_position(ends[1]) - panda.tool_position(ends[0]), [0.0, 0.0, 1.0])
+    hand = on_path + 0.4 * side / np.linalg.norm(side)
+    person, t0 = _person_between(on_path, hand)
+    adapter = aa.Adapter(panda, promp, person, "temporal", repeat=False)
+    rng, target, near_and_waited, went_on = np.random.default_rng(1), None, [], False
+    for k in range(700):
+        cmd = adapter.step(t0 + (k + 1) * 0.01, hand + rng.normal(0.0, 0.002, 3))
+        waited = Reason.WAITED in cmd.status.reasons
+        if target is None and waited:  # gone on: slide toward the path ahead
+            went_on = True
+            target = panda.tool_position(promp.trajectory(adapter.weights, [min(cmd.phase + 0.15, 1.0)])[0])
+        rest = promp.trajectory(adapter.weights, np.linspace(cmd.phase, 1.0, 16))
+        near = panda.capsule_clearance.separation(rest, hand[None], np.zeros(1))
+        if waited and near < 1.5 * adapter.margin:
+            near_and_waited.append(round(near, 3))
+        if target is not None:
+            gap = target - hand
+            hand = hand + gap * min(0.2 * 0.01 / max(np.linalg.norm(gap), 1e-9), 1.0)
+    adapter.close()
+    assert went_on and not near_and_waited, near_and_waited
