@@ -343,13 +343,8 @@ class Adapter:
         # call loaded two kernels inside a step: 11 ms)
         rest = self._plan_positions(span(0.5, 16))
         self.robot.capsule_clearance.separation(rest, np.full((1, 3), 1e3), np.full(1, 0.05))
-        cc, ch = self.robot.capsule_clearance, self.robot.capsule_clearance.chain
-        phases, qs, rots, origins = self._ahead_scratch
-        _first_unsafe(self.weights.reshape(promp.n_joints, promp.n_basis), promp.basis.centers,
-                      float(promp.basis.width), 0.5, 0.1, self._ahead_steps, np.ascontiguousarray(rest[0]),
-                      self._lever, 0.0, 1.0, ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index, cc.prim_a,
-                      cc.prim_b, cc.prim_r, cc.prim_joint, np.zeros((1, 3)), np.zeros(1), phases, qs, rots,
-                      origins)  # the monitor's look-ahead
+        self._plan_nearer(0.5, 0.1, np.ascontiguousarray(rest[0]), 0.0, 1.0, np.zeros((1, 3)),
+                          np.zeros(1))  # the monitor's look-ahead
         promp.pass_through(0.0, rest[-1], np.zeros(promp.n_joints))  # a motion joined to where the last ended
         checks.all_finite(self.weights)  # a plan handed over
         warm = HandFilter()  # its first sample starts it, the second runs the filter's step
@@ -652,7 +647,7 @@ class Adapter:
                 # (each replan put the stop phase at the hand-over's, a little ahead), and
                 # its patience with a hand that did not come only began after that
                 desired = 0.0
-            if self.schedule.z_stop is not None and word in (Word.SLOWING, Word.STOPPED, Word.HARD_STOP):
+            if self.schedule.z_stop is not None and word in _WAITING_WORDS:
                 # slowing never speeds the arm up (the plan assumed it faster than it is), and
                 # the phase comes to rest by the stop phase, whatever else caps it
                 desired = min(desired, self.rate, self._stop_cap(self.schedule.z_stop))
@@ -703,17 +698,15 @@ class Adapter:
         they are now) the arm goes on, under the speed-and-separation monitor, until the
         hand moves fast again, the rest of the path is no longer clear of the person (asked
         again for each half margin the person moved since the last answer) or the motion
-        ends, past every replan that asks it to wait
-        (``Reason.WAITED`` says so). A hand resting on the path, or at the goal, is waited
-        for. (Asked once only, a Panda went on with "waited" while the hand slid slowly
-        onto the rest of its path.)"""
+        ends, past every replan that asks it to wait (``Reason.WAITED`` says so). A hand
+        resting on the path, or at the goal, is waited for. (Asked once only, a Panda went
+        on with "waited" while the hand slid slowly onto the rest of its path.)"""
         filt = self.predictor.filter
         if self._going_on:
             if filt.speed > 0.3:
                 self._going_on = False
             elif self._going_on_changed():
-                self._going_on = self._rest_of_path_clear(2.0 * self.margin)
-                self._going_on_basis = self._person_spheres()[0].copy()
+                self._going_on = self._standoff_broken()
             return self._going_on
         if self.rate > STOP_FRACTION * self._nominal() or word not in _WAITING_WORDS:
             self._stopped_since = None
@@ -723,9 +716,14 @@ class Adapter:
             return False
         if self._t - self._stopped_since < self.patience or not filt.initialized or filt.speed > 0.15:
             return False
-        self._going_on = self._rest_of_path_clear(2.0 * self.margin)
-        self._going_on_basis = self._person_spheres()[0].copy()
+        self._going_on = self._standoff_broken()
         return self._going_on
+
+    def _standoff_broken(self) -> bool:
+        """Whether the rest of the path is two margins clear of the person as they are
+        now; remembers where they were for :meth:`_going_on_changed`."""
+        self._going_on_basis = self._person_spheres()[0].copy()
+        return self._rest_of_path_clear(2.0 * self.margin)
 
     def _going_on_changed(self) -> bool:
         """Whether the person moved since the standoff's answer: a sphere of them by more
@@ -822,17 +820,24 @@ class Adapter:
             return last[3]
         nominal = self._nominal()
         reach = nominal * b + nominal * nominal / (2.0 * a)  # the braking distance from the nominal rate
-        promp, cc, ch = self.motions[self.motion], self.robot.capsule_clearance, self.robot.capsule_clearance.chain
         centres, radii, _ = person
-        phases, qs, rots, origins = self._ahead_scratch
-        found = _first_unsafe(self.weights.reshape(promp.n_joints, promp.n_basis), promp.basis.centers,
-                              float(promp.basis.width), self.phase, reach, self._ahead_steps, now.state[0],
-                              self._lever, now.separation, threshold, ch.parent, ch.rot, ch.trans, ch.axis, ch.kind,
-                              ch.q_index, cc.prim_a, cc.prim_b, cc.prim_r, cc.prim_joint, centres, radii, phases, qs,
-                              rots, origins)
+        assert now.separation is not None  # the monitor measured it before asking
+        found = self._plan_nearer(self.phase, reach, now.state[0], now.separation, threshold, centres, radii)
         z_u = found if found >= 0.0 else None
         self._ahead = (self.weights, person, self.motion, z_u)
         return z_u
+
+    def _plan_nearer(self, phase: float, reach: float, q_now: np.ndarray, separation: float, threshold: float,
+                     centres: np.ndarray, radii: np.ndarray) -> float:
+        """:func:`_first_unsafe` of the current plan over ``SSM_AHEAD`` phases of ``reach``
+        ahead of ``phase``, with the arm's chain and this adapter's scratch arrays."""
+        promp, cc = self.motions[self.motion], self.robot.capsule_clearance
+        ch = cc.chain
+        phases, qs, rots, origins = self._ahead_scratch
+        return _first_unsafe(self.weights.reshape(promp.n_joints, promp.n_basis), promp.basis.centers,
+                             float(promp.basis.width), phase, reach, self._ahead_steps, q_now, self._lever,
+                             separation, threshold, ch.parent, ch.rot, ch.trans, ch.axis, ch.kind, ch.q_index,
+                             cc.prim_a, cc.prim_b, cc.prim_r, cc.prim_joint, centres, radii, phases, qs, rots, origins)
 
     def _person_spheres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The person now as spheres (centres (n, 3), radii (n,)) and the share of the

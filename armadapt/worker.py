@@ -168,16 +168,24 @@ class ProcessWorker:
 
     def learned_predictor(self, timeout: float = 5.0):
         """The worker's predictor, with all it has learned (None if the worker cannot say)."""
-        if self._closed or self._samples is None or not self.process.is_alive():
+        if self._samples is None:
+            return None
+        payload = self._query("predictor", timeout)
+        return None if payload is None else pickle.loads(payload)
+
+    def _query(self, kind: str, timeout: float):
+        """Ask the worker a question of ``kind`` on the pipe; its answer's payload, or None
+        if the worker is closed, gone, or silent for ``timeout`` s."""
+        if self._closed or not self.process.is_alive():
             return None
         try:
-            self._conn.send(("predictor", None))
+            self._conn.send((kind, None))
             if not self._conn.poll(timeout):
                 return None
-            kind, payload = self._recv()
+            answer, payload = self._recv()
         except (BrokenPipeError, OSError):
             return None
-        return pickle.loads(payload) if kind == "predictor" else None
+        return payload if answer == kind else None
 
     def submit(self, request, now: float = 0.0) -> None:
         """Publish ``request`` in the request mailbox (no system call; replaces a request
@@ -241,16 +249,8 @@ class ProcessWorker:
         cache) after its warm-up: what made a replan wait for the compiler. Empty when the
         warm-up covered everything; None if the worker cannot say. A diagnostic (it walks
         the worker's heap), not for the control cycle."""
-        if self._closed or not self.process.is_alive():
-            return None
-        try:
-            self._conn.send(("kernels", None))
-            if not self._conn.poll(timeout):
-                return None
-            kind, payload = self._recv()
-        except (BrokenPipeError, OSError):
-            return None
-        return list(payload) if kind == "kernels" else None
+        payload = self._query("kernels", timeout)
+        return None if payload is None else list(payload)
 
     def inject(self, fault: str) -> None:
         """Test hook: make the worker ``"raise"`` on every request from now on, or ``"hang"``

@@ -319,6 +319,15 @@ def test_arrivals_are_measured_on_access_and_the_command_rests_at_each_end(panda
         assert np.allclose(rest.q, end, atol=1e-9) and np.abs(rest.qd).max() < 1e-9
 
 
+def _beside_the_path(robot, promp, phase, offset):
+    """The tool at ``phase`` of the taught motion, and the point ``offset`` m beside it,
+    horizontally across the line from the motion's start to its end."""
+    on_path = robot.tool_position(promp.mean([phase])[0])
+    start, end = promp.mean([0.0, 1.0])
+    side = np.cross(robot.tool_position(end) - robot.tool_position(start), [0.0, 0.0, 1.0])
+    return on_path, on_path + offset * side / np.linalg.norm(side)
+
+
 def _person_between(near, far, seed=0, rounds=4):
     """A predictor that has watched a person go back and forth between ``far`` and
     ``near`` (resting 0.6 s at each, 0.5 s smooth reaches), ending at ``far``."""
@@ -355,11 +364,9 @@ def test_a_standoff_with_a_hand_that_does_not_come_is_broken_a_hand_on_the_path_
     promp = (aa.ProMP.load("scenes/pick_place/F_to_E.promp.json") if arm == "panda"
              else taught_motion(robot, np.random.default_rng(5)))
     mesh = robot.with_collision("mesh")
-    on_path = robot.tool_position(promp.mean([0.5])[0])
     path = promp.mean(np.linspace(0.0, 1.0, 50))
-    side = np.cross(robot.tool_position(path[-1]) - robot.tool_position(path[0]), [0.0, 0.0, 1.0])
     for off in np.arange(0.3, 0.8, 0.05):  # far enough beside the whole arm's path (mesh)
-        beside = on_path + off * side / np.linalg.norm(side)
+        on_path, beside = _beside_the_path(robot, promp, 0.5, off)
         if min(mesh.clearance(q, [beside], 0.0).min for q in path) > 0.25:
             break
     for rest, comes in ((beside, False), (on_path, True)):
@@ -393,10 +400,7 @@ def test_a_stop_comes_to_rest_instead_of_creeping(panda):
     from armadapt.adapter import MOVE_FRACTION, STOP_FRACTION
 
     promp = aa.ProMP.load("scenes/pick_place/F_to_E.promp.json")
-    on_path = panda.tool_position(promp.mean([0.5])[0])
-    ends = promp.mean([0.0, 1.0])
-    side = np.cross(panda.tool_position(ends[1]) - panda.tool_position(ends[0]), [0.0, 0.0, 1.0])
-    beside = on_path + 0.4 * side / np.linalg.norm(side)
+    on_path, beside = _beside_the_path(panda, promp, 0.5, 0.4)
     person, t0 = _person_between(on_path, beside)
     adapter = aa.Adapter(panda, promp, person, "temporal", repeat=False)
     nominal = 1.0 / promp.duration
@@ -420,10 +424,7 @@ def test_an_arm_that_went_on_stops_waiting_it_out_once_the_hand_comes_near_its_p
     person moves). Asked once only, a Panda went on past a hard stop with the hand 0.13 m
     from its path, saying "waited", and stopped only for the monitor, 0.16 of phase later."""
     promp = aa.ProMP.load("scenes/pick_place/F_to_E.promp.json")
-    on_path = panda.tool_position(promp.mean([0.7])[0])
-    ends = promp.mean([0.0, 1.0])
-    side = np.cross(panda.tool_position(ends[1]) - panda.tool_position(ends[0]), [0.0, 0.0, 1.0])
-    hand = on_path + 0.4 * side / np.linalg.norm(side)
+    on_path, hand = _beside_the_path(panda, promp, 0.7, 0.4)
     person, t0 = _person_between(on_path, hand)
     adapter = aa.Adapter(panda, promp, person, "temporal", repeat=False)
     rng, target, near_and_waited, went_on = np.random.default_rng(1), None, [], False
